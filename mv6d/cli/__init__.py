@@ -1,0 +1,30 @@
+"""The ``mv6d`` command line: one entry point, one sub-command per module of this package.
+
+Each sub-command module keeps its heavy imports (torch, open3d, pyrender) inside the function so
+that ``mv6d --help`` answers at once.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import tyro
+
+from mv6d.cli.doctor import doctor
+from mv6d.cli.keypoints import keypoints
+
+SUBCOMMANDS: dict[str, Callable[..., object]] = {
+    "doctor": doctor,
+    "keypoints": keypoints,
+}
+
+
+def main() -> None:
+    """Entry point of the ``mv6d`` console script."""
+    result = tyro.extras.subcommand_cli_from_dict(
+        SUBCOMMANDS,
+        prog="mv6d",
+        description="MV6D: multi-view 6D pose estimation on RGB-D frames.",
+    )
+    if isinstance(result, int) and result != 0:
+        raise SystemExit(result)
