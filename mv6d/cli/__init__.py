@@ -11,10 +11,12 @@ from typing import Callable
 import tyro
 
 from mv6d.cli.doctor import doctor
+from mv6d.cli.generate import generate
 from mv6d.cli.keypoints import keypoints
 
 SUBCOMMANDS: dict[str, Callable[..., object]] = {
     "doctor": doctor,
+    "generate": generate,
     "keypoints": keypoints,
 }
 

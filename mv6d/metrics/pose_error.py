@@ -54,7 +54,7 @@ def _as_rotation(R: ArrayLike, name: str) -> np.ndarray:
 
 
 def _as_translation(t: ArrayLike, name: str) -> np.ndarray:
-    """Check that ``t`` is a finite (3,) or (3, 1) vector in metres and return it as (3,) float64."""
+    """Check that ``t`` is a finite (3,) or (3, 1) vector, metres; return it as (3,) float64."""
     t_arr = np.asarray(t, dtype=np.float64)
     if t_arr.shape not in ((3,), (3, 1)):
         raise ValueError(f"{name} must have shape (3,) or (3, 1), got {t_arr.shape}")
@@ -86,7 +86,9 @@ def _posed(
     return x @ R_e.T + t_e, x @ R_g.T + t_g
 
 
-def add(R_est: ArrayLike, t_est: ArrayLike, R_gt: ArrayLike, t_gt: ArrayLike, pts: ArrayLike) -> float:
+def add(
+    R_est: ArrayLike, t_est: ArrayLike, R_gt: ArrayLike, t_gt: ArrayLike, pts: ArrayLike
+) -> float:
     """Average distance of model points (ADD), in metres.
 
     Args:
@@ -109,7 +111,9 @@ def _adds_posed(pts_est: np.ndarray, pts_gt: np.ndarray) -> float:
     return float(nn_dist.mean())
 
 
-def adds(R_est: ArrayLike, t_est: ArrayLike, R_gt: ArrayLike, t_gt: ArrayLike, pts: ArrayLike) -> float:
+def adds(
+    R_est: ArrayLike, t_est: ArrayLike, R_gt: ArrayLike, t_gt: ArrayLike, pts: ArrayLike
+) -> float:
     """Average closest-point distance (ADD-S), in metres, with a KD-tree.
 
     For every GT-posed point, the distance to the closest estimate-posed point, averaged over the
@@ -154,7 +158,12 @@ def adds_naive(
 
 
 def add_or_adds(
-    R_est: ArrayLike, t_est: ArrayLike, R_gt: ArrayLike, t_gt: ArrayLike, pts: ArrayLike, symmetric: bool
+    R_est: ArrayLike,
+    t_est: ArrayLike,
+    R_gt: ArrayLike,
+    t_gt: ArrayLike,
+    pts: ArrayLike,
+    symmetric: bool,
 ) -> float:
     """ADD(-S), in metres: ``adds`` for a symmetric class, ``add`` otherwise.
 

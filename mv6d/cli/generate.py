@@ -1,0 +1,48 @@
+"""``mv6d generate``: render an MV-YCB dataset (physics + offscreen rendering), resumably."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+
+def generate(
+    rig: Literal["fixcam", "wigglecam", "movingcam"] = "fixcam",
+    scenes: str = "0:20",
+    out: Path = Path("data/mv-ycb-fixcam"),
+    workers: int = 2,
+    models: Path | None = None,
+    depth_noise_mm: float = 0.0,
+) -> int:
+    """Generate scenes of an MV-YCB dataset in BOP format; complete scenes are skipped.
+
+    Args:
+        rig: Camera rig: fixcam (3 fixed cameras), wigglecam (fixcam + pose noise, nominal poses
+            stored too) or movingcam (4 random cameras, one per quadrant).
+        scenes: Scene ids, "A:B" (B exclusive), "N" or a comma-separated list of both.
+        out: Dataset root folder.
+        workers: Worker processes (each with its own renderer).
+        models: Folder of object models (BOP models folder or YCB google_16k tree); default: the
+            project's procedurally textured models in assets/models.
+        depth_noise_mm: Standard deviation of Gaussian depth noise (0 = none).
+
+    Returns:
+        0 when every scene exists afterwards, 1 when some failed (listed).
+    """
+    from mv6d.data.generate import generate_dataset, parse_scene_range
+
+    try:
+        ids = parse_scene_range(scenes)
+    except ValueError as exc:
+        raise SystemExit(f"mv6d generate: {exc}") from None
+    report = generate_dataset(rig, ids, out, workers=workers, models_dir=models, depth_noise_m=depth_noise_mm / 1000.0)
+    print(f"{len(report.written)} scenes written, {len(report.skipped)} already complete, {len(report.failed)} failed")
+    if report.visib_fract_by_obj:
+        print("mean visible fraction per object (over views and written scenes):")
+        from mv6d.data.models import YCB_OBJECTS
+
+        for obj_id, fract in report.visib_fract_by_obj.items():
+            print(f"  {obj_id:2d} {YCB_OBJECTS[obj_id - 1]:22s} {fract:.3f}")
+    for scene_id, message in report.failed.items():
+        print(f"  scene {scene_id} failed: {message}")
+    return 1 if report.failed else 0

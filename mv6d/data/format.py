@@ -1,0 +1,349 @@
+"""On-disk format of MV-YCB datasets: the BOP layout plus a documented extension.
+
+Only this module knows the disk layout. Everything is BOP-compatible (millimetres on disk,
+metres in memory)::
+
+    DATASET/
+      camera.json                    dataset-level intrinsics (fx, fy, cx, cy, width, height, depth_scale)
+      dataset_info.json              generator, rig name and rig parameters
+      split.json                     the train/test rule and the scene ids of each split
+      models/                        models_info.json, obj_{id:06d}.ply, keypoints.json
+      {split}/{scene:06d}/
+        rgb/{im:06d}.png             8-bit RGB
+        depth/{im:06d}.png           uint16, value * depth_scale = millimetres
+        mask/{im:06d}_{gt:06d}.png   full (unoccluded) object mask
+        mask_visib/{im:06d}_{gt:06d}.png   visible object mask
+        scene_camera.json            per image: cam_K, depth_scale, cam_R_w2c, cam_t_w2c (TRUE pose)
+        scene_gt.json                per image: [{obj_id, cam_R_m2c, cam_t_m2c}]
+        scene_gt_info.json           per image: [{bbox_obj, bbox_visib, px_count_*, visib_fract}]
+
+Extension (ignored by the BOP toolkit, which reads only the keys it knows): in scene_camera.json,
+``cam_R_w2c_nominal`` / ``cam_t_w2c_nominal`` hold the NOMINAL camera pose a user believes in
+(WiggleCam: the unperturbed FixCam pose); where absent the nominal pose equals the true one.
+``cam_R_w2c`` maps world to camera (R_cam_world), ``cam_t_w2c`` is t_cam_world in mm.
+
+Image ids are the view indices 0..V-1 of the scene's rig; ``gt`` indices follow ``obj_ids``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from mv6d.geometry.camera import Intrinsics
+from mv6d.geometry.se3 import invert_transform, make_transform, validate_transform
+
+DEPTH_SCALE_MM = 0.1
+"""Depth PNG unit: value * 0.1 = mm, so uint16 covers 0..6.55 m at 0.1 mm resolution."""
+
+TEST_EVERY = 10
+"""Split rule: scene ids with ``id % 10 == 9`` are test scenes (10%), the others train (90%)."""
+
+
+def split_of(scene_id: int) -> str:
+    """Return "train" or "test" for a scene id (the 90/10 rule stated in split.json)."""
+    if scene_id < 0:
+        raise ValueError(f"scene_id must be >= 0, got {scene_id}")
+    return "test" if scene_id % TEST_EVERY == TEST_EVERY - 1 else "train"
+
+
+def scene_dir(root: Path, scene_id: int) -> Path:
+    """Folder of one scene inside a dataset root."""
+    return Path(root) / split_of(scene_id) / f"{scene_id:06d}"
+
+
+@dataclass
+class SceneRecord:
+    """Everything stored for one multi-view scene (V views, K objects), in metres.
+
+    Attributes:
+        scene_id: Scene number within its rig's dataset.
+        intrinsics: Camera intrinsics shared by all views.
+        rgb: (V, H, W, 3) uint8 images.
+        depth_m: (V, H, W) float32 depth in metres, 0 where nothing was seen.
+        T_world_cam: (V, 4, 4) TRUE camera poses (the ones that rendered the images).
+        T_world_cam_nominal: (V, 4, 4) camera poses a user believes in (WiggleCam), or None.
+        obj_ids: (K,) BOP object ids.
+        T_world_obj: (K, 4, 4) object poses.
+        masks_visib: (V, K, H, W) bool visible masks.
+        masks_full: (V, K, H, W) bool unoccluded masks (for visib_fract).
+    """
+
+    scene_id: int
+    intrinsics: Intrinsics
+    rgb: np.ndarray
+    depth_m: np.ndarray
+    T_world_cam: np.ndarray
+    T_world_cam_nominal: np.ndarray | None
+    obj_ids: np.ndarray
+    T_world_obj: np.ndarray
+    masks_visib: np.ndarray
+    masks_full: np.ndarray
+
+    def __post_init__(self) -> None:
+        V, H, W = self.depth_m.shape if self.depth_m.ndim == 3 else (None, None, None)
+        if V is None:
+            raise ValueError(f"depth_m must be (V, H, W), got shape {self.depth_m.shape}")
+        if (W, H) != (self.intrinsics.width, self.intrinsics.height):
+            raise ValueError(
+                f"depth_m is {W}x{H} but intrinsics are {self.intrinsics.width}x{self.intrinsics.height}"
+            )
+        K = len(self.obj_ids)
+        expected = {
+            "rgb": (self.rgb, (V, H, W, 3)),
+            "T_world_cam": (self.T_world_cam, (V, 4, 4)),
+            "T_world_obj": (self.T_world_obj, (K, 4, 4)),
+            "masks_visib": (self.masks_visib, (V, K, H, W)),
+            "masks_full": (self.masks_full, (V, K, H, W)),
+        }
+        if self.T_world_cam_nominal is not None:
+            expected["T_world_cam_nominal"] = (self.T_world_cam_nominal, (V, 4, 4))
+        for name, (array, shape) in expected.items():
+            if np.shape(array) != shape:
+                raise ValueError(f"{name} must have shape {shape}, got {np.shape(array)}")
+        if self.rgb.dtype != np.uint8:
+            raise ValueError(f"rgb must be uint8, got {self.rgb.dtype}")
+        validate_transform(self.T_world_cam, "T_world_cam")
+        validate_transform(self.T_world_obj, "T_world_obj")
+        if self.T_world_cam_nominal is not None:
+            validate_transform(self.T_world_cam_nominal, "T_world_cam_nominal")
+
+    @property
+    def num_views(self) -> int:
+        return int(self.depth_m.shape[0])
+
+    def visib_fract(self) -> np.ndarray:
+        """(V, K) visible share of each object's unoccluded silhouette (0 where not in view)."""
+        full = self.masks_full.reshape(*self.masks_full.shape[:2], -1).sum(-1)
+        visib = (self.masks_visib & self.masks_full).reshape(*self.masks_visib.shape[:2], -1).sum(-1)
+        return np.where(full > 0, visib / np.maximum(full, 1), 0.0)
+
+
+# -- small JSON / image helpers ----------------------------------------------------------------
+
+
+def dump_json(path: Path, data: Any) -> None:
+    # sort_keys + fixed separators: the same content gives the same bytes on every machine.
+    path.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
+
+
+def load_json(path: Path) -> Any:
+    if not path.is_file():
+        raise FileNotFoundError(f"missing file: {path}")
+    return json.loads(path.read_text())
+
+
+def _write_png(path: Path, image: np.ndarray) -> None:
+    if not cv2.imwrite(str(path), image):
+        raise OSError(f"could not write {path}")
+
+
+def _read_png(path: Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
+    image = cv2.imread(str(path), flags)
+    if image is None:
+        raise FileNotFoundError(f"missing or unreadable image: {path}")
+    return image
+
+
+def _bbox_xywh(mask: np.ndarray) -> list[int]:
+    """BOP bbox [x, y, w, h] of a boolean mask; [-1, -1, -1, -1] when empty (BOP's convention)."""
+    ys, xs = np.nonzero(mask)
+    if len(xs) == 0:
+        return [-1, -1, -1, -1]
+    return [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)]
+
+
+def _pose_mm(T: np.ndarray) -> tuple[list[float], list[float]]:
+    """(R row-major 9 values, t in mm) of a 4x4 transform, rounded for stable files."""
+    return [round(float(x), 10) for x in T[:3, :3].reshape(-1)], [round(float(x) * 1000.0, 6) for x in T[:3, 3]]
+
+
+def _pose_from_mm(R: list[float], t_mm: list[float]) -> np.ndarray:
+    return make_transform(np.asarray(R, dtype=np.float64).reshape(3, 3), np.asarray(t_mm, dtype=np.float64) / 1000.0)
+
+
+# -- scenes ------------------------------------------------------------------------------------
+
+
+def save_scene(out_dir: Path, scene: SceneRecord) -> None:
+    """Write one scene in the BOP layout into ``out_dir`` (created; must not exist or be empty)."""
+    out_dir = Path(out_dir)
+    for sub in ("rgb", "depth", "mask", "mask_visib"):
+        (out_dir / sub).mkdir(parents=True, exist_ok=True)
+    K_list = [round(float(x), 6) for x in scene.intrinsics.K.reshape(-1)]
+    scene_camera: dict[str, Any] = {}
+    scene_gt: dict[str, Any] = {}
+    scene_gt_info: dict[str, Any] = {}
+    fract = scene.visib_fract()
+    for im in range(scene.num_views):
+        T_cam_world = invert_transform(scene.T_world_cam[im])
+        R_w2c, t_w2c = _pose_mm(T_cam_world)
+        camera = {"cam_K": K_list, "depth_scale": DEPTH_SCALE_MM, "cam_R_w2c": R_w2c, "cam_t_w2c": t_w2c}
+        if scene.T_world_cam_nominal is not None:
+            R_nom, t_nom = _pose_mm(invert_transform(scene.T_world_cam_nominal[im]))
+            camera.update(cam_R_w2c_nominal=R_nom, cam_t_w2c_nominal=t_nom)
+        scene_camera[str(im)] = camera
+
+        depth = scene.depth_m[im]
+        valid = np.isfinite(depth) & (depth > 0)
+        depth_units = np.where(valid, np.round(depth * 1000.0 / DEPTH_SCALE_MM), 0)
+        if depth_units.max(initial=0) > np.iinfo(np.uint16).max:
+            raise ValueError(f"view {im}: depth beyond {np.iinfo(np.uint16).max * DEPTH_SCALE_MM / 1000:.2f} m")
+        _write_png(out_dir / "depth" / f"{im:06d}.png", depth_units.astype(np.uint16))
+        _write_png(out_dir / "rgb" / f"{im:06d}.png", cv2.cvtColor(scene.rgb[im], cv2.COLOR_RGB2BGR))
+
+        gts, infos = [], []
+        for gt, obj_id in enumerate(scene.obj_ids):
+            R_m2c, t_m2c = _pose_mm(T_cam_world @ scene.T_world_obj[gt])
+            gts.append({"obj_id": int(obj_id), "cam_R_m2c": R_m2c, "cam_t_m2c": t_m2c})
+            full, visib = scene.masks_full[im, gt], scene.masks_visib[im, gt]
+            _write_png(out_dir / "mask" / f"{im:06d}_{gt:06d}.png", full.astype(np.uint8) * 255)
+            _write_png(out_dir / "mask_visib" / f"{im:06d}_{gt:06d}.png", visib.astype(np.uint8) * 255)
+            infos.append(
+                {
+                    "bbox_obj": _bbox_xywh(full),
+                    "bbox_visib": _bbox_xywh(visib),
+                    "px_count_all": int(full.sum()),
+                    "px_count_valid": int((full & valid).sum()),
+                    "px_count_visib": int(visib.sum()),
+                    "visib_fract": round(float(fract[im, gt]), 6),
+                }
+            )
+        scene_gt[str(im)] = gts
+        scene_gt_info[str(im)] = infos
+    dump_json(out_dir / "scene_camera.json", scene_camera)
+    dump_json(out_dir / "scene_gt.json", scene_gt)
+    dump_json(out_dir / "scene_gt_info.json", scene_gt_info)
+
+
+def load_scene_camera(scene_path: Path) -> dict[int, dict[str, Any]]:
+    """scene_camera.json with int keys (raw values, mm)."""
+    return {int(k): v for k, v in load_json(Path(scene_path) / "scene_camera.json").items()}
+
+
+def load_scene_gt(scene_path: Path) -> dict[int, list[dict[str, Any]]]:
+    """scene_gt.json with int keys (raw values, mm)."""
+    return {int(k): v for k, v in load_json(Path(scene_path) / "scene_gt.json").items()}
+
+
+def load_scene_gt_info(scene_path: Path) -> dict[int, list[dict[str, Any]]]:
+    """scene_gt_info.json with int keys."""
+    return {int(k): v for k, v in load_json(Path(scene_path) / "scene_gt_info.json").items()}
+
+
+def load_scene(scene_path: Path, scene_id: int | None = None) -> SceneRecord:
+    """Read one scene written by :func:`save_scene` (or any BOP scene with world camera poses).
+
+    Raises:
+        FileNotFoundError: a file of the scene is missing (its path is in the message).
+        ValueError: the scene lacks world camera poses (cam_R_w2c / cam_t_w2c).
+    """
+    scene_path = Path(scene_path)
+    cameras = load_scene_camera(scene_path)
+    gts = load_scene_gt(scene_path)
+    ims = sorted(cameras)
+    first = cameras[ims[0]]
+    if "cam_R_w2c" not in first:
+        raise ValueError(f"{scene_path}: scene_camera.json has no cam_R_w2c/cam_t_w2c (world camera poses)")
+    rgb0 = _read_png(scene_path / "rgb" / f"{ims[0]:06d}.png")
+    height, width = rgb0.shape[:2]
+    intrinsics = Intrinsics.from_K(np.asarray(first["cam_K"], dtype=np.float64).reshape(3, 3), width, height)
+
+    rgb, depth, T_world_cam, T_nominal, masks_visib, masks_full = [], [], [], [], [], []
+    has_nominal = "cam_R_w2c_nominal" in first
+    obj_ids = np.array([g["obj_id"] for g in gts[ims[0]]], dtype=np.int64)
+    T_world_obj = None
+    for im in ims:
+        cam = cameras[im]
+        rgb.append(cv2.cvtColor(_read_png(scene_path / "rgb" / f"{im:06d}.png", cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB))
+        depth_raw = _read_png(scene_path / "depth" / f"{im:06d}.png")
+        depth.append(depth_raw.astype(np.float32) * np.float32(cam["depth_scale"] / 1000.0))
+        T_cam_world = _pose_from_mm(cam["cam_R_w2c"], cam["cam_t_w2c"])
+        T_world_cam.append(invert_transform(T_cam_world))
+        if has_nominal:
+            T_nominal.append(invert_transform(_pose_from_mm(cam["cam_R_w2c_nominal"], cam["cam_t_w2c_nominal"])))
+        if T_world_obj is None:
+            # Object world poses from the first view: T_world_obj = T_world_cam @ T_cam_obj.
+            T_world_obj = np.stack(
+                [T_world_cam[-1] @ _pose_from_mm(g["cam_R_m2c"], g["cam_t_m2c"]) for g in gts[im]]
+            )
+        masks_visib.append(
+            [_read_png(scene_path / "mask_visib" / f"{im:06d}_{gt:06d}.png") > 0 for gt in range(len(obj_ids))]
+        )
+        masks_full.append([_read_png(scene_path / "mask" / f"{im:06d}_{gt:06d}.png") > 0 for gt in range(len(obj_ids))])
+    if scene_id is None:
+        scene_id = int(scene_path.name)
+    mask_shape = (len(ims), len(obj_ids), height, width)
+    return SceneRecord(
+        scene_id=scene_id,
+        intrinsics=intrinsics,
+        rgb=np.stack(rgb),
+        depth_m=np.stack(depth),
+        T_world_cam=np.stack(T_world_cam),
+        T_world_cam_nominal=np.stack(T_nominal) if has_nominal else None,
+        obj_ids=obj_ids,
+        T_world_obj=T_world_obj if T_world_obj is not None else np.zeros((0, 4, 4)),
+        masks_visib=np.array(masks_visib, dtype=bool).reshape(mask_shape),
+        masks_full=np.array(masks_full, dtype=bool).reshape(mask_shape),
+    )
+
+
+def is_complete_scene(scene_path: Path) -> bool:
+    """True when a scene folder holds its three JSON files and every image they announce."""
+    scene_path = Path(scene_path)
+    try:
+        cameras = load_scene_camera(scene_path)
+        gts = load_scene_gt(scene_path)
+        load_scene_gt_info(scene_path)
+    except (FileNotFoundError, json.JSONDecodeError):
+        return False
+    for im in cameras:
+        names = [f"rgb/{im:06d}.png", f"depth/{im:06d}.png"]
+        names += [f"{kind}/{im:06d}_{gt:06d}.png" for kind in ("mask", "mask_visib") for gt in range(len(gts.get(im, [])))]
+        if not all((scene_path / name).is_file() for name in names):
+            return False
+    return True
+
+
+# -- dataset-level files -----------------------------------------------------------------------
+
+
+def save_camera_json(root: Path, intrinsics: Intrinsics) -> None:
+    """Dataset-level camera.json (BOP)."""
+    dump_json(
+        Path(root) / "camera.json",
+        {
+            "fx": intrinsics.fx, "fy": intrinsics.fy, "cx": intrinsics.cx, "cy": intrinsics.cy,
+            "width": intrinsics.width, "height": intrinsics.height, "depth_scale": DEPTH_SCALE_MM,
+        },
+    )
+
+
+def load_camera_json(root: Path) -> Intrinsics:
+    data = load_json(Path(root) / "camera.json")
+    return Intrinsics(data["fx"], data["fy"], data["cx"], data["cy"], int(data["width"]), int(data["height"]))
+
+
+def save_split_json(root: Path) -> dict[str, list[int]]:
+    """Write split.json from the complete scenes present under ``root``; return the split."""
+    root = Path(root)
+    split: dict[str, list[int]] = {}
+    for name in ("train", "test"):
+        folder = root / name
+        ids = sorted(int(p.name) for p in folder.iterdir() if p.name.isdigit()) if folder.is_dir() else []
+        split[name] = ids
+    dump_json(
+        root / "split.json",
+        {"rule": f"scene id % {TEST_EVERY} == {TEST_EVERY - 1} -> test, else train (90/10)", **split},
+    )
+    return split
+
+
+def load_split_json(root: Path) -> dict[str, list[int]]:
+    data = load_json(Path(root) / "split.json")
+    return {"train": list(data["train"]), "test": list(data["test"])}

@@ -1,0 +1,172 @@
+"""Generate an MV-YCB dataset on disk: many scenes, several worker processes, resumable.
+
+Each scene is written into ``DATASET/.tmp/`` and renamed into place only when complete, so a
+killed run leaves no half scene; a rerun skips the complete scenes. A scene that cannot be made is
+reported with its id and the run goes on.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import shutil
+import traceback
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from mv6d.data import format as fmt
+
+_worker_state: dict[str, object] = {}
+
+
+@dataclass
+class SceneOutcome:
+    """What one worker reports about one scene."""
+
+    scene_id: int
+    status: str  # "written", "skipped" or "failed"
+    message: str = ""
+    obj_ids: list[int] = field(default_factory=list)
+    visib_fract: list[list[float]] = field(default_factory=list)  # (V, K)
+
+
+@dataclass
+class GenerationReport:
+    """Summary of a :func:`generate_dataset` run."""
+
+    written: list[int]
+    skipped: list[int]
+    failed: dict[int, str]
+    visib_fract_by_obj: dict[int, float]  # mean over views and scenes written in this run
+
+
+def parse_scene_range(text: str) -> list[int]:
+    """Parse "A:B" (B exclusive), "N" or "A:B,C" into a sorted list of scene ids."""
+    ids: set[int] = set()
+    for part in text.split(","):
+        part = part.strip()
+        try:
+            if ":" in part:
+                start, stop = (int(x) for x in part.split(":"))
+                if stop <= start:
+                    raise ValueError
+                ids.update(range(start, stop))
+            else:
+                ids.add(int(part))
+        except ValueError:
+            raise ValueError(f"bad scene range {part!r}: expected 'A:B' with A < B, or an integer") from None
+    if any(i < 0 for i in ids):
+        raise ValueError(f"scene ids must be >= 0, got {text!r}")
+    return sorted(ids)
+
+
+def _init_worker(rig: str, models_dir: str | None, depth_noise_m: float) -> None:
+    from mv6d.data.models import load_object_models
+    from mv6d.data.synth.render import SceneRenderer
+
+    _worker_state["rig"] = rig
+    _worker_state["models"] = load_object_models(Path(models_dir) if models_dir else None)
+    _worker_state["renderer"] = SceneRenderer()
+    _worker_state["depth_noise_m"] = depth_noise_m
+
+
+def _make_scene(args: tuple[str, int]) -> SceneOutcome:
+    from mv6d.data.synth.scene import synthesize_scene
+
+    root, scene_id = Path(args[0]), args[1]
+    final = fmt.scene_dir(root, scene_id)
+    if final.is_dir() and fmt.is_complete_scene(final):
+        return SceneOutcome(scene_id, "skipped")
+    tmp = root / ".tmp" / f"{scene_id:06d}-{os.getpid()}"
+    try:
+        sample = synthesize_scene(
+            str(_worker_state["rig"]),
+            scene_id,
+            _worker_state["models"],  # type: ignore[arg-type]
+            renderer=_worker_state["renderer"],
+            depth_noise_m=float(_worker_state["depth_noise_m"]),  # type: ignore[arg-type]
+        )
+        record = sample.to_record()
+        shutil.rmtree(tmp, ignore_errors=True)
+        fmt.save_scene(tmp, record)
+        if final.exists():  # an incomplete leftover (e.g. edited by hand): replace it
+            shutil.rmtree(final)
+        final.parent.mkdir(parents=True, exist_ok=True)
+        os.rename(tmp, final)  # atomic on one file system: the scene appears complete or not at all
+        return SceneOutcome(
+            scene_id, "written", obj_ids=[int(i) for i in record.obj_ids], visib_fract=record.visib_fract().tolist()
+        )
+    except Exception as exc:  # report and go on with the other scenes
+        shutil.rmtree(tmp, ignore_errors=True)
+        detail = "".join(traceback.format_exception_only(type(exc), exc)).strip()
+        return SceneOutcome(scene_id, "failed", message=detail)
+
+
+def write_dataset_files(root: Path, rig: str, models_dir: Path | None) -> None:
+    """Dataset-level files: camera.json, dataset_info.json and a copy of the models folder."""
+    from mv6d.data.models import DEFAULT_MODELS_DIR
+    from mv6d.data.synth.rigs import RIGS
+    from mv6d.geometry.camera import MVYCB_INTRINSICS
+
+    root.mkdir(parents=True, exist_ok=True)
+    fmt.save_camera_json(root, MVYCB_INTRINSICS)
+    info = {"generator": "mv6d", "rig": rig, "rig_config": asdict(RIGS[rig]), "models": str(models_dir or "assets/models")}
+    fmt.dump_json(root / "dataset_info.json", info)
+    source = Path(models_dir) if models_dir else DEFAULT_MODELS_DIR
+    target = root / "models"
+    if not target.exists() and (source / "models_info.json").is_file():
+        shutil.copytree(source, target)
+
+
+def generate_dataset(
+    rig: str,
+    scene_ids: Sequence[int],
+    out: Path,
+    workers: int = 2,
+    models_dir: Path | None = None,
+    depth_noise_m: float = 0.0,
+    progress: bool = True,
+) -> GenerationReport:
+    """Generate (or complete) a dataset of ``scene_ids`` for ``rig`` under ``out``."""
+    from tqdm import tqdm
+
+    from mv6d.data.synth.rigs import RIGS
+
+    if rig not in RIGS:
+        raise ValueError(f"unknown rig {rig!r}; choose one of {sorted(RIGS)}")
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    out = Path(out)
+    write_dataset_files(out, rig, models_dir)
+    shutil.rmtree(out / ".tmp", ignore_errors=True)  # leftovers of a killed run
+    (out / ".tmp").mkdir(parents=True)
+
+    outcomes: list[SceneOutcome] = []
+    tasks = [(str(out), int(i)) for i in scene_ids]
+    init_args = (rig, str(models_dir) if models_dir else None, depth_noise_m)
+    bar = tqdm(total=len(tasks), unit="scene", desc=f"generate {rig}", disable=not progress, dynamic_ncols=True)
+    # spawn, not fork: OpenGL contexts and pybullet do not survive a fork.
+    with mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=init_args) as pool:
+        for outcome in pool.imap_unordered(_make_scene, tasks):
+            outcomes.append(outcome)
+            if outcome.status == "failed":
+                bar.write(f"scene {outcome.scene_id} FAILED: {outcome.message}")
+            bar.update(1)
+            bar.set_postfix(failed=sum(o.status == "failed" for o in outcomes))
+    bar.close()
+    shutil.rmtree(out / ".tmp", ignore_errors=True)
+    fmt.save_split_json(out)
+
+    sums: dict[int, list[float]] = {}
+    for o in outcomes:
+        for k, obj_id in enumerate(o.obj_ids):
+            sums.setdefault(obj_id, []).extend(float(v[k]) for v in o.visib_fract)
+    return GenerationReport(
+        written=sorted(o.scene_id for o in outcomes if o.status == "written"),
+        skipped=sorted(o.scene_id for o in outcomes if o.status == "skipped"),
+        failed={o.scene_id: o.message for o in outcomes if o.status == "failed"},
+        visib_fract_by_obj={k: float(np.mean(v)) for k, v in sorted(sums.items())},
+    )

@@ -1,0 +1,125 @@
+"""Round trips of the BOP scene format (mv6d.data.format) on synthetic arrays."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from mv6d.data import format as fmt
+from mv6d.geometry.camera import Intrinsics
+from mv6d.geometry.se3 import make_transform
+
+INTR = Intrinsics(60.0, 60.0, 32.0, 24.0, 64, 48)
+
+
+def _random_pose(rng: np.random.Generator) -> np.ndarray:
+    return make_transform(Rotation.random(random_state=rng.integers(1 << 31)).as_matrix(), rng.normal(0, 0.3, 3))
+
+
+def _record(rng: np.random.Generator, nominal: bool = True, V: int = 3, K: int = 2) -> fmt.SceneRecord:
+    H, W = INTR.height, INTR.width
+    full = rng.random((V, K, H, W)) < 0.3
+    visib = full & (rng.random((V, K, H, W)) < 0.7)
+    depth = rng.uniform(0.3, 1.5, (V, H, W)).astype(np.float32)
+    depth[:, :3] = 0.0  # invalid rows stay 0 after the round trip
+    T_cam = np.stack([_random_pose(rng) for _ in range(V)])
+    return fmt.SceneRecord(
+        scene_id=19,
+        intrinsics=INTR,
+        rgb=rng.integers(0, 256, (V, H, W, 3), dtype=np.uint8),
+        depth_m=depth,
+        T_world_cam=T_cam,
+        T_world_cam_nominal=np.stack([_random_pose(rng) for _ in range(V)]) if nominal else None,
+        obj_ids=np.array([3, 7]),
+        T_world_obj=np.stack([_random_pose(rng) for _ in range(K)]),
+        masks_visib=visib,
+        masks_full=full,
+    )
+
+
+@pytest.mark.parametrize("nominal", [True, False])
+def test_scene_round_trip(tmp_path, nominal):
+    rec = _record(np.random.default_rng(0), nominal=nominal)
+    path = fmt.scene_dir(tmp_path, rec.scene_id)
+    fmt.save_scene(path, rec)
+    assert path.parent.name == "test"  # 19 % 10 == 9
+    assert fmt.is_complete_scene(path)
+    back = fmt.load_scene(path)
+    np.testing.assert_array_equal(back.rgb, rec.rgb)
+    # depth is stored in 0.1 mm steps
+    np.testing.assert_allclose(back.depth_m, rec.depth_m, atol=0.05e-3 + 1e-7)
+    assert (back.depth_m[:, :3] == 0).all()
+    np.testing.assert_allclose(back.T_world_cam, rec.T_world_cam, atol=1e-8)
+    np.testing.assert_allclose(back.T_world_obj, rec.T_world_obj, atol=1e-8)
+    if nominal:
+        np.testing.assert_allclose(back.T_world_cam_nominal, rec.T_world_cam_nominal, atol=1e-8)
+    else:
+        assert back.T_world_cam_nominal is None
+    np.testing.assert_array_equal(back.masks_visib, rec.masks_visib)
+    np.testing.assert_array_equal(back.masks_full, rec.masks_full)
+    np.testing.assert_array_equal(back.obj_ids, rec.obj_ids)
+    np.testing.assert_allclose(back.visib_fract(), rec.visib_fract())
+
+
+def test_bop_fields_are_consistent(tmp_path):
+    """scene_gt's T_cam_obj equals inv(T_world_cam) @ T_world_obj, in mm; gt_info counts masks."""
+    rec = _record(np.random.default_rng(1))
+    path = tmp_path / "s"
+    fmt.save_scene(path, rec)
+    cams, gts, infos = fmt.load_scene_camera(path), fmt.load_scene_gt(path), fmt.load_scene_gt_info(path)
+    for im in range(rec.num_views):
+        T_cam_world = np.linalg.inv(rec.T_world_cam[im])
+        np.testing.assert_allclose(np.reshape(cams[im]["cam_t_w2c"], 3), T_cam_world[:3, 3] * 1000, atol=1e-5)
+        for gt, entry in enumerate(gts[im]):
+            T_cam_obj = T_cam_world @ rec.T_world_obj[gt]
+            np.testing.assert_allclose(np.reshape(entry["cam_R_m2c"], (3, 3)), T_cam_obj[:3, :3], atol=1e-9)
+            np.testing.assert_allclose(entry["cam_t_m2c"], T_cam_obj[:3, 3] * 1000, atol=1e-5)
+            info = infos[im][gt]
+            assert info["px_count_all"] == rec.masks_full[im, gt].sum()
+            assert info["px_count_visib"] == rec.masks_visib[im, gt].sum()
+            ys, xs = np.nonzero(rec.masks_visib[im, gt])
+            assert info["bbox_visib"] == [xs.min(), ys.min(), xs.max() - xs.min() + 1, ys.max() - ys.min() + 1]
+
+
+def test_same_record_same_bytes(tmp_path):
+    rec = _record(np.random.default_rng(2))
+    fmt.save_scene(tmp_path / "a", rec)
+    fmt.save_scene(tmp_path / "b", rec)
+    files = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
+    assert files
+    for rel in files:
+        assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel
+
+
+def test_incomplete_scene_is_detected(tmp_path):
+    rec = _record(np.random.default_rng(3))
+    fmt.save_scene(tmp_path / "s", rec)
+    (tmp_path / "s" / "mask_visib" / "000002_000001.png").unlink()
+    assert not fmt.is_complete_scene(tmp_path / "s")
+    with pytest.raises(FileNotFoundError, match="000002_000001.png"):
+        fmt.load_scene(tmp_path / "s")
+
+
+def test_split_rule_and_file(tmp_path):
+    assert [fmt.split_of(i) for i in (0, 8, 9, 10, 19)] == ["train", "train", "test", "train", "test"]
+    with pytest.raises(ValueError, match="scene_id"):
+        fmt.split_of(-1)
+    for i in (0, 9, 12):
+        fmt.scene_dir(tmp_path, i).mkdir(parents=True)
+    split = fmt.save_split_json(tmp_path)
+    assert split == {"train": [0, 12], "test": [9]}
+    assert "90/10" in json.loads((tmp_path / "split.json").read_text())["rule"]
+    assert fmt.load_split_json(tmp_path) == split
+
+
+def test_bad_shapes_are_rejected():
+    rec = _record(np.random.default_rng(4))
+    with pytest.raises(ValueError, match="masks_visib must have shape"):
+        fmt.SceneRecord(**{**rec.__dict__, "masks_visib": rec.masks_visib[:, :1]})
+    bad = rec.T_world_cam.copy()
+    bad[0, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="T_world_cam"):
+        fmt.SceneRecord(**{**rec.__dict__, "T_world_cam": bad})
