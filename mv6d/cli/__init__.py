@@ -13,11 +13,13 @@ import tyro
 from mv6d.cli.doctor import doctor
 from mv6d.cli.generate import generate
 from mv6d.cli.keypoints import keypoints
+from mv6d.cli.show_scene import show_scene
 
 SUBCOMMANDS: dict[str, Callable[..., object]] = {
     "doctor": doctor,
     "generate": generate,
     "keypoints": keypoints,
+    "show-scene": show_scene,
 }
 
 

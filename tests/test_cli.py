@@ -1,0 +1,60 @@
+"""The console entry points: ``mv6d --help`` lists the sub-commands; launch.py does not pretend."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from mv6d.cli.keypoints import keypoints
+from mv6d.data.contact_sheet import mask_overlay
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_mv6d_help_lists_subcommands():
+    out = subprocess.run([sys.executable, "-m", "mv6d", "--help"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    for name in ("doctor", "generate", "keypoints", "show-scene"):
+        assert name in out.stdout
+
+
+def test_bad_scene_range_is_explained():
+    out = subprocess.run(
+        [sys.executable, "-m", "mv6d", "generate", "--scenes", "5:2", "--out", "/nonexistent/x"],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert out.returncode != 0
+    assert "bad scene range '5:2'" in out.stderr
+
+
+def test_keypoints_command_writes_json(tmp_path):
+    import json
+
+    import trimesh
+
+    mesh_path = tmp_path / "box.ply"
+    trimesh.creation.box(extents=(100.0, 60.0, 40.0)).export(mesh_path)  # mm
+    out = tmp_path / "kp.json"
+    assert keypoints(mesh_path, unit_scale=0.001, out=out) == 0
+    kps = np.array(json.loads(out.read_text())["keypoints_m"])
+    assert kps.shape == (9, 3)
+    np.testing.assert_allclose(kps[-1], 0.0, atol=1e-9)  # centre last
+    assert np.abs(kps[:-1]).max() <= 0.05 + 1e-9  # metres, inside the box
+
+
+def test_launch_says_workbench_is_missing():
+    out = subprocess.run([sys.executable, str(REPO / "launch.py"), "--scene", "42"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert "not built yet" in out.stderr
+
+
+def test_mask_overlay_colours_only_masked_pixels():
+    rgb = np.full((4, 5, 3), 100, np.uint8)
+    masks = np.zeros((2, 4, 5), bool)
+    masks[0, 1, 1] = True
+    out = mask_overlay(rgb, masks)
+    assert (out[1, 1] != 100).any()
+    assert (np.delete(out.reshape(-1, 3), 6, axis=0) == 100).all()
