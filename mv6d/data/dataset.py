@@ -1,0 +1,527 @@
+"""Training and evaluation samples of MV-YCB scenes: fused multi-view points with their targets.
+
+One item is a ``(scene_id, view_list)`` pair. A sample holds the fused point cloud of the views
+in the list, expressed in the REFERENCE frame (the camera frame of the first view of the list),
+with per-point RGB, normals, provenance (view and pixel), segmentation labels and offset targets,
+plus the images and the poses.
+
+Camera poses: TRUE vs GIVEN. ``T_world_cam`` of a scene are the TRUE poses, the ones that
+rendered the images; ``T_world_cam_nominal`` are the poses a user believes in (WiggleCam).
+The model is GIVEN either of them (``LoaderConfig.camera_poses``), optionally with extra Gaussian
+noise. The points are fused with the GIVEN poses, because that is all a deployed system knows:
+view ``i``'s points are moved by ``T_ref_cam[i] = inv(G[0]) @ G[i]`` (``G``: given world poses
+of the listed views). View 0 is back-projected in its own camera frame and ``T_ref_cam[0]`` is
+the identity, so view 0's points are exact whatever the given poses; the errors of the given
+poses show as view ``i >= 1``'s points being misplaced against view 0's. The reference frame is
+therefore the TRUE frame of the first camera, and the ground truth lives there:
+``T_ref_obj = inv(T_world_cam_true[first]) @ T_world_obj``. The targets point from each
+(possibly misplaced) point to its object's TRUE keypoints in that frame, so a network learns to
+vote for the true pose despite pose errors.
+
+Randomness (subsampling, pose noise, augmentation) is a pure function of
+``(cfg.seed, epoch, scene_id, view_list)``: the same item gives the same sample in any dataset
+order, in any worker, and across runs; :meth:`MultiViewDataset.set_epoch` draws new samples.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+import torch.utils.data
+
+from mv6d.data.augment import AugmentConfig, augment_rgb
+from mv6d.data.format import SceneRecord, load_scene, load_split_json, scene_dir, split_of
+from mv6d.data.models import NUM_KEYPOINTS, YCB_OBJECTS, ObjectModel
+from mv6d.geometry.fusion import DepthView, fuse_views
+from mv6d.geometry.se3 import compose, invert_transform, perturb_transform, transform_points
+
+__all__ = [
+    "CLASS_OBJ_IDS",
+    "NUM_CLASSES",
+    "label_of_obj_id",
+    "keypoints_by_obj_id",
+    "LoaderConfig",
+    "MultiViewSample",
+    "MultiViewBatch",
+    "build_sample",
+    "sample_seed_sequence",
+    "MultiViewDataset",
+    "collate_multiview",
+]
+
+CLASS_OBJ_IDS: tuple[int, ...] = tuple(range(1, len(YCB_OBJECTS) + 1))
+"""The fixed class list: label ``i`` (1-based) is object ``CLASS_OBJ_IDS[i - 1]``; 0 is background."""
+
+NUM_CLASSES: int = len(CLASS_OBJ_IDS) + 1
+"""Number of segmentation classes, background included (12)."""
+
+def label_of_obj_id(obj_id: int) -> int:
+    """Segmentation label of a BOP object id (position in ``CLASS_OBJ_IDS`` plus one)."""
+    try:
+        return CLASS_OBJ_IDS.index(int(obj_id)) + 1
+    except ValueError:
+        raise ValueError(f"obj_id must be one of the classes {CLASS_OBJ_IDS}, got {obj_id}") from None
+
+
+def keypoints_by_obj_id(models: Sequence[ObjectModel] | Mapping[int, np.ndarray]) -> dict[int, np.ndarray]:
+    """Model keypoints per object id, validated.
+
+    Args:
+        models: object models (their ``obj_id`` and ``keypoints``), or a mapping
+            ``obj_id -> (9, 3)`` keypoints in the object frame, metres, 8 keypoints then the centre.
+
+    Returns:
+        ``{obj_id: (9, 3) float64 read-only array}``.
+    """
+    if isinstance(models, Mapping):
+        pairs = list(models.items())
+    else:
+        pairs = []
+        for i, m in enumerate(models):
+            if not (hasattr(m, "obj_id") and hasattr(m, "keypoints")):
+                raise ValueError(
+                    f"models[{i}] must be an ObjectModel (obj_id, keypoints), got {type(m).__name__}"
+                )
+            pairs.append((m.obj_id, m.keypoints))
+    out: dict[int, np.ndarray] = {}
+    for obj_id, kp in pairs:
+        label_of_obj_id(obj_id)  # raises for ids outside the class list
+        kp = np.array(kp, dtype=np.float64)
+        if kp.shape != (NUM_KEYPOINTS + 1, 3) or not np.isfinite(kp).all():
+            raise ValueError(f"keypoints of obj_id {obj_id} must be finite with shape (9, 3), got {kp.shape}")
+        if int(obj_id) in out:
+            raise ValueError(f"models lists obj_id {obj_id} twice")
+        kp.setflags(write=False)
+        out[int(obj_id)] = kp
+    if not out:
+        raise ValueError("models must hold at least one object")
+    return out
+
+
+@dataclass(frozen=True)
+class LoaderConfig:
+    """How samples are built from scenes."""
+
+    points_per_view: int | None = 12288
+    """Points drawn from each view (padding by repetition where a view has fewer); None keeps
+    every valid point (the number of points then varies and batches cannot be stacked)."""
+    camera_poses: Literal["true", "nominal"] = "true"
+    """Camera poses GIVEN to the model and used to fuse the points: the true ones, or the
+    nominal ones of the scene (WiggleCam; equal to the true ones where the scene has none)."""
+    perturb_sigma_t_m: float = 0.0
+    """Extra noise on the given poses: standard deviation of each component of a camera's
+    centre offset, metres. Every listed camera, the reference one included, draws its own noise
+    (as WiggleCam's cameras are all off), so the relative poses ``T_ref_cam[i]``, ``i >= 1``,
+    carry the errors of both cameras; the images and the ground truth stay untouched."""
+    perturb_sigma_rot_rad: float = 0.0
+    """Extra noise on the given poses: standard deviation of each component of a rotation
+    vector turning each camera about its own centre, radians (see ``perturb_sigma_t_m``)."""
+    max_depth_m: float | None = None
+    """Drop points farther than this along the optical axis, metres; None keeps all."""
+    augment: AugmentConfig | None = None
+    """RGB augmentation (training split only); None for none. It changes the images and the
+    point colours (taken from the augmented images), never depth or geometry."""
+    seed: int = 0
+    """Seed of subsampling, pose noise and augmentation."""
+
+    def __post_init__(self) -> None:
+        if self.points_per_view is not None and (
+            isinstance(self.points_per_view, bool) or not isinstance(self.points_per_view, (int, np.integer))
+            or self.points_per_view < 1
+        ):
+            raise ValueError(
+                f"LoaderConfig.points_per_view must be an int >= 1 or None, got {self.points_per_view!r}"
+            )
+        if self.camera_poses not in ("true", "nominal"):
+            raise ValueError(
+                f"LoaderConfig.camera_poses must be 'true' or 'nominal', got {self.camera_poses!r}"
+            )
+        for name in ("perturb_sigma_t_m", "perturb_sigma_rot_rad"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
+                raise ValueError(f"LoaderConfig.{name} must be a finite number >= 0, got {value!r}")
+        if self.max_depth_m is not None and not self.max_depth_m > 0:
+            raise ValueError(f"LoaderConfig.max_depth_m must be > 0 or None, got {self.max_depth_m!r}")
+        if self.augment is not None and not isinstance(self.augment, AugmentConfig):
+            raise ValueError(
+                f"LoaderConfig.augment must be an AugmentConfig or None, got {type(self.augment).__name__}"
+            )
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ValueError(f"LoaderConfig.seed must be an int >= 0, got {self.seed!r}")
+
+
+@dataclass
+class MultiViewSample:
+    """One multi-view sample: ``V`` views, ``N`` points, ``K`` objects of the scene.
+
+    Every 3D quantity is in the reference frame ``ref`` (the TRUE camera frame of the first view
+    of ``view_list``), metres.
+    """
+
+    points: torch.Tensor
+    """``(N, 3)`` float32 fused points (fused with the GIVEN camera poses)."""
+    rgb_points: torch.Tensor
+    """``(N, 3)`` float32 colour of each point's pixel in ``images``, 0..1."""
+    normals: torch.Tensor
+    """``(N, 3)`` float32 unit normals, facing the camera that saw the point."""
+    view_index: torch.Tensor
+    """``(N,)`` int64 index into ``view_list`` of the view that saw each point."""
+    pixel_uv: torch.Tensor
+    """``(N, 2)`` int64 pixel ``(u, v) = (column, row)`` of each point in its view's image."""
+    images: torch.Tensor
+    """``(V, 3, H, W)`` float32 RGB images of the listed views, 0..1 (augmented in training)."""
+    labels: torch.Tensor
+    """``(N,)`` int64 segmentation label: 0 background, else ``label_of_obj_id(obj_id)``; read
+    from the visible mask of the point's view at the point's pixel."""
+    instance: torch.Tensor
+    """``(N,)`` int64 index into ``obj_ids`` of the object each point belongs to, -1 on background."""
+    centre_offsets: torch.Tensor
+    """``(N, 3)`` float32 target ``centre - point`` (the object's centre, i.e. keypoint 8); 0 on
+    background."""
+    keypoint_offsets: torch.Tensor
+    """``(N, 8, 3)`` float32 targets ``keypoint_j - point``; 0 on background."""
+    T_ref_obj: torch.Tensor
+    """``(K, 4, 4)`` float32 ground-truth object poses in the reference frame."""
+    obj_ids: torch.Tensor
+    """``(K,)`` int64 BOP object ids, in the scene's order."""
+    visible: torch.Tensor
+    """``(K,)`` bool: the object has at least one point in this sample."""
+    T_ref_cam: torch.Tensor
+    """``(V, 4, 4)`` float32 camera poses GIVEN to the model (true or nominal, perturbed),
+    relative to the given pose of the first view (``T_ref_cam[0]`` is the identity)."""
+    T_ref_cam_true: torch.Tensor
+    """``(V, 4, 4)`` float32 true camera poses in the reference frame."""
+    scene_id: int
+    """The scene."""
+    view_list: tuple[int, ...]
+    """Camera indices of the scene's views, the first one defines ``ref``."""
+
+    @property
+    def num_views(self) -> int:
+        return len(self.view_list)
+
+
+@dataclass
+class MultiViewBatch:
+    """``B`` samples of one view count stacked along a new first axis (see ``MultiViewSample``).
+
+    Point-wise fields are ``(B, N, ...)``, images ``(B, V, 3, H, W)``, camera poses
+    ``(B, V, 4, 4)``. Object-wise fields are padded to the largest ``K`` of the batch: padding
+    entries have ``obj_ids == 0``, ``visible == False`` and identity ``T_ref_obj``; ``instance``
+    indexes this padded object axis.
+    """
+
+    points: torch.Tensor
+    rgb_points: torch.Tensor
+    normals: torch.Tensor
+    view_index: torch.Tensor
+    pixel_uv: torch.Tensor
+    images: torch.Tensor
+    labels: torch.Tensor
+    instance: torch.Tensor
+    centre_offsets: torch.Tensor
+    keypoint_offsets: torch.Tensor
+    T_ref_obj: torch.Tensor
+    obj_ids: torch.Tensor
+    visible: torch.Tensor
+    T_ref_cam: torch.Tensor
+    T_ref_cam_true: torch.Tensor
+    scene_ids: list[int]
+    view_lists: list[tuple[int, ...]]
+
+    def to(self, device: torch.device | str, non_blocking: bool = False) -> MultiViewBatch:
+        """A copy with every tensor moved to ``device``."""
+        moved = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, torch.Tensor):
+                value = value.to(device, non_blocking=non_blocking)
+            moved[f.name] = value
+        return MultiViewBatch(**moved)
+
+
+def sample_seed_sequence(
+    seed: int, epoch: int, scene_id: int, view_list: Sequence[int]
+) -> np.random.SeedSequence:
+    """The random stream of one item: a function of ``(seed, epoch, scene_id, view_list)`` only."""
+    views = [int(c) for c in view_list]
+    # The length prefix keeps different view lists apart whatever their values.
+    return np.random.SeedSequence([int(seed), int(epoch), int(scene_id), len(views), *views])
+
+
+def _check_view_list(view_list: Sequence[int], num_views: int, where: str) -> tuple[int, ...]:
+    try:
+        views = tuple(int(c) for c in view_list)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"{where}: view list must be a sequence of camera indices, got {view_list!r}"
+        ) from None
+    if not views or len(set(views)) != len(views) or min(views) < 0 or max(views) >= num_views:
+        raise ValueError(
+            f"{where}: view list must hold distinct camera indices in 0..{num_views - 1}, got {views}"
+        )
+    return views
+
+
+def build_sample(
+    scene: SceneRecord,
+    view_list: Sequence[int],
+    keypoints: Mapping[int, np.ndarray],
+    cfg: LoaderConfig,
+    seed_sequence: np.random.SeedSequence,
+) -> MultiViewSample:
+    """Build the sample of one view list of a scene (see the module docstring for the frames).
+
+    Args:
+        scene: the scene, e.g. from ``load_scene`` or ``read_bop_scene_as_multiview``.
+        view_list: distinct view indices of ``scene``; the first one defines the reference frame.
+        keypoints: ``obj_id -> (9, 3)`` model keypoints (object frame, metres, centre last) for
+            every object of the scene (``keypoints_by_obj_id``).
+        cfg: which poses to give, noise, point budget, augmentation (applied when set).
+        seed_sequence: the sample's random stream (``sample_seed_sequence``).
+
+    Returns:
+        The sample. Objects that no point of the sample sees get ``visible = False`` and no
+        point with their label; nothing is NaN.
+    """
+    where = f"scene {scene.scene_id}"
+    views = _check_view_list(view_list, scene.num_views, where)
+    idx = list(views)
+    missing = [int(o) for o in scene.obj_ids if int(o) not in keypoints]
+    if missing:
+        raise ValueError(f"{where}: keypoints lack obj_ids {missing} of the scene")
+    labels_of_objects = np.array([label_of_obj_id(o) for o in scene.obj_ids], dtype=np.int64)
+
+    fuse_stream, perturb_stream, augment_stream = seed_sequence.spawn(3)
+    T_true = scene.T_world_cam[idx]
+    use_nominal = cfg.camera_poses == "nominal" and scene.T_world_cam_nominal is not None
+    T_given = (scene.T_world_cam_nominal if use_nominal else scene.T_world_cam)[idx]
+    if cfg.perturb_sigma_t_m > 0 or cfg.perturb_sigma_rot_rad > 0:
+        T_given = perturb_transform(
+            T_given, cfg.perturb_sigma_t_m, cfg.perturb_sigma_rot_rad, np.random.default_rng(perturb_stream)
+        )
+
+    if cfg.augment is not None:
+        augment_rng = np.random.default_rng(augment_stream)
+        rgb = np.stack([augment_rgb(scene.rgb[c], augment_rng, cfg.augment) for c in idx])
+    else:
+        rgb = scene.rgb[idx]
+
+    depth_views = [
+        DepthView(depth=scene.depth_m[c], intrinsics=scene.intrinsics, T_world_cam=T_given[i], rgb=rgb[i])
+        for i, c in enumerate(idx)
+    ]
+    try:
+        cloud = fuse_views(
+            depth_views,
+            points_per_view=cfg.points_per_view,
+            seed=int(fuse_stream.generate_state(1)[0]),
+            max_depth_m=cfg.max_depth_m,
+            with_normals=True,
+        )
+    except ValueError as exc:
+        raise ValueError(f"{where}, view list {views}: {exc}") from exc
+    points = cloud.points
+    u, v = cloud.pixel_uv[:, 0], cloud.pixel_uv[:, 1]
+
+    # Which object's visible mask covers each point's pixel; visible masks are disjoint, and
+    # where a data set's are not, the first object of the scene's list wins.
+    K = len(scene.obj_ids)
+    instance = np.full(len(points), -1, dtype=np.int64)
+    if K:
+        hits = scene.masks_visib[idx].transpose(0, 2, 3, 1)[cloud.view_index, v, u]  # (N, K)
+        on_object = hits.any(axis=1)
+        instance[on_object] = np.argmax(hits[on_object], axis=1)
+    fg = instance >= 0
+    labels = np.zeros(len(points), dtype=np.int64)
+    labels[fg] = labels_of_objects[instance[fg]]
+
+    # Ground truth in the TRUE frame of the first camera (module docstring).
+    T_ref_world = invert_transform(T_true[0])
+    T_ref_obj = compose(T_ref_world, scene.T_world_obj) if K else np.zeros((0, 4, 4))
+    model_kp = np.zeros((K, NUM_KEYPOINTS + 1, 3))
+    for k, obj_id in enumerate(scene.obj_ids):
+        model_kp[k] = keypoints[int(obj_id)]
+    kp_ref = transform_points(T_ref_obj, model_kp)  # (K, 9, 3)
+    offsets = np.zeros((len(points), NUM_KEYPOINTS + 1, 3), dtype=np.float32)
+    offsets[fg] = (kp_ref[instance[fg]] - points[fg, None, :].astype(np.float64)).astype(np.float32)
+    visible = np.bincount(instance[fg], minlength=K) > 0
+
+    images = torch.from_numpy(np.ascontiguousarray(rgb.transpose(0, 3, 1, 2))).float().div_(255.0)
+    return MultiViewSample(
+        points=torch.from_numpy(points),
+        rgb_points=torch.from_numpy(cloud.rgb).float().div_(255.0),
+        normals=torch.from_numpy(cloud.normals),
+        view_index=torch.from_numpy(cloud.view_index),
+        pixel_uv=torch.from_numpy(cloud.pixel_uv.astype(np.int64)),
+        images=images,
+        labels=torch.from_numpy(labels),
+        instance=torch.from_numpy(instance),
+        centre_offsets=torch.from_numpy(np.ascontiguousarray(offsets[:, NUM_KEYPOINTS])),
+        keypoint_offsets=torch.from_numpy(np.ascontiguousarray(offsets[:, :NUM_KEYPOINTS])),
+        T_ref_obj=torch.from_numpy(T_ref_obj.astype(np.float32)),
+        obj_ids=torch.from_numpy(np.asarray(scene.obj_ids, dtype=np.int64).copy()),
+        visible=torch.from_numpy(visible),
+        T_ref_cam=torch.from_numpy(cloud.T_ref_cam.astype(np.float32)),
+        T_ref_cam_true=torch.from_numpy(compose(T_ref_world, T_true).astype(np.float32)),
+        scene_id=int(scene.scene_id),
+        view_list=views,
+    )
+
+
+def _normalise_view_lists(
+    view_lists: Mapping[int, Sequence[Sequence[int]]] | Sequence[Sequence[int]],
+) -> dict[int, list[tuple[int, ...]]]:
+    """``{view count: [view list, ...]}`` from either form, checked for structure."""
+    if isinstance(view_lists, Mapping):
+        grouped: dict[int, list[tuple[int, ...]]] = {}
+        for count, lists in view_lists.items():
+            lists = [tuple(int(c) for c in vl) for vl in lists]
+            wrong = [vl for vl in lists if len(vl) != count]
+            if wrong:
+                raise ValueError(f"view_lists[{count}] must hold lists of {count} views, got {wrong[:3]}")
+            grouped[int(count)] = lists
+    else:
+        grouped = {}
+        for vl in view_lists:
+            vl = tuple(int(c) for c in vl)
+            grouped.setdefault(len(vl), []).append(vl)
+    flat = [vl for lists in grouped.values() for vl in lists]
+    if not flat:
+        raise ValueError("view_lists must hold at least one view list")
+    bad = [vl for vl in flat if not vl or len(set(vl)) != len(vl) or min(vl) < 0]
+    if bad:
+        raise ValueError(
+            f"view_lists must hold non-empty lists of distinct camera indices >= 0, got {bad[:3]}"
+        )
+    return {count: grouped[count] for count in sorted(grouped) if grouped[count]}
+
+
+class MultiViewDataset(torch.utils.data.Dataset):
+    """``(scene_id, view_list)`` items of one split of an MV-YCB dataset.
+
+    Items are ordered by view count, then scene id, then view list, and
+    :attr:`item_view_counts` gives each item's view count (for ``ViewCountBatchSampler``).
+    Each ``__getitem__`` reads the scene from disk (``load_scene``) and builds its sample with
+    :func:`build_sample`. Only the model keypoints are kept, so the dataset pickles cheaply into
+    ``DataLoader`` workers.
+
+    Epochs: call :meth:`set_epoch` before each epoch for new random draws. Workers get a copy of
+    the dataset when they start, so use ``persistent_workers=False`` (the default) for the new
+    epoch to reach them.
+    """
+
+    def __init__(
+        self,
+        root: Path | str,
+        split: Literal["train", "test"],
+        models: Sequence[ObjectModel] | Mapping[int, np.ndarray],
+        view_lists: Mapping[int, Sequence[Sequence[int]]] | Sequence[Sequence[int]],
+        cfg: LoaderConfig = LoaderConfig(),
+        scene_ids: Sequence[int] | None = None,
+    ) -> None:
+        """Index a split.
+
+        Args:
+            root: dataset root (holding ``split.json`` and ``{split}/{scene:06d}/``).
+            split: ``"train"`` or ``"test"``.
+            models: object models or ``obj_id -> (9, 3)`` keypoints (``keypoints_by_obj_id``).
+            view_lists: ``{view count: [view list, ...]}`` (``training_view_lists``) or a plain
+                list of view lists; every scene is paired with every list.
+            cfg: sample construction; ``cfg.augment`` must be None for the test split.
+            scene_ids: scenes to use (all of the split's, from ``split.json``, if None); each
+                must belong to ``split``.
+        """
+        if split not in ("train", "test"):
+            raise ValueError(f"split must be 'train' or 'test', got {split!r}")
+        if not isinstance(cfg, LoaderConfig):
+            raise ValueError(f"cfg must be a LoaderConfig, got {type(cfg).__name__}")
+        if split == "test" and cfg.augment is not None:
+            raise ValueError("cfg.augment must be None for the test split: augmentation is for training only")
+        self.root = Path(root)
+        self.split = split
+        self.cfg = cfg
+        self.keypoints = keypoints_by_obj_id(models)
+        self.view_lists = _normalise_view_lists(view_lists)
+        ids = load_split_json(self.root)[split] if scene_ids is None else [int(s) for s in scene_ids]
+        wrong = [s for s in ids if split_of(s) != split]
+        if wrong:
+            raise ValueError(f"scene_ids {wrong[:5]} belong to the other split, not {split!r}")
+        absent = [s for s in ids if not scene_dir(self.root, s).is_dir()]
+        if absent:
+            raise ValueError(f"scene_ids {absent[:5]} have no folder under {self.root / split}")
+        self.scene_ids = ids
+        self.items: list[tuple[int, tuple[int, ...]]] = [
+            (s, vl) for count in self.view_lists for s in ids for vl in self.view_lists[count]
+        ]
+        self.epoch = 0
+
+    @property
+    def item_view_counts(self) -> list[int]:
+        """View count of each item, in item order."""
+        return [len(vl) for _, vl in self.items]
+
+    def set_epoch(self, epoch: int) -> None:
+        """Select the epoch that seeds the random draws of every item."""
+        if isinstance(epoch, bool) or not isinstance(epoch, (int, np.integer)) or epoch < 0:
+            raise ValueError(f"epoch must be an int >= 0, got {epoch!r}")
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, index: int) -> MultiViewSample:
+        if not -len(self.items) <= index < len(self.items):
+            raise IndexError(f"index {index} out of range for {len(self.items)} items")
+        scene_id, view_list = self.items[index]
+        scene = load_scene(scene_dir(self.root, scene_id), scene_id=scene_id)
+        seeds = sample_seed_sequence(self.cfg.seed, self.epoch, scene_id, view_list)
+        return build_sample(scene, view_list, self.keypoints, self.cfg, seeds)
+
+
+def _pad_objects(values: list[torch.Tensor], fill: torch.Tensor) -> torch.Tensor:
+    """Stack ``(K_b, ...)`` tensors into ``(B, K_max, ...)``, padding with ``fill`` (shape ``...``)."""
+    k_max = max(v.shape[0] for v in values)
+    out = fill.expand(len(values), k_max, *fill.shape).clone()
+    for b, v in enumerate(values):
+        out[b, : v.shape[0]] = v
+    return out
+
+
+def collate_multiview(samples: Sequence[MultiViewSample]) -> MultiViewBatch:
+    """Stack samples of one view count and one point count into a ``MultiViewBatch``.
+
+    Raises:
+        ValueError: the samples differ in view count, point count or image size.
+    """
+    if not samples:
+        raise ValueError("samples must hold at least one MultiViewSample, got none")
+    first = samples[0]
+    for name, key in (
+        ("view count", lambda s: s.num_views),
+        ("number of points", lambda s: s.points.shape[0]),
+        ("image size", lambda s: tuple(s.images.shape[2:])),
+    ):
+        values = sorted({key(s) for s in samples})
+        if len(values) > 1:
+            raise ValueError(f"samples must share one {name} to be stacked, got {values}")
+    stacked = {
+        name: torch.stack([getattr(s, name) for s in samples])
+        for name in (
+            "points", "rgb_points", "normals", "view_index", "pixel_uv", "images", "labels",
+            "instance", "centre_offsets", "keypoint_offsets", "T_ref_cam", "T_ref_cam_true",
+        )
+    }  # fmt: skip
+    return MultiViewBatch(
+        **stacked,
+        T_ref_obj=_pad_objects([s.T_ref_obj for s in samples], torch.eye(4, dtype=first.T_ref_obj.dtype)),
+        obj_ids=_pad_objects([s.obj_ids for s in samples], torch.zeros((), dtype=torch.int64)),
+        visible=_pad_objects([s.visible for s in samples], torch.zeros((), dtype=torch.bool)),
+        scene_ids=[s.scene_id for s in samples],
+        view_lists=[s.view_list for s in samples],
+    )
