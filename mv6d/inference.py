@@ -1,0 +1,547 @@
+"""Inference: network outputs -> segmentation, voted keypoints and 6D poses, with a full trace.
+
+The pipeline of PVN3D / MV6D on the fused point cloud of one scene, in the reference frame ``ref``
+(the first view of the view list), one instance per class:
+
+1. Segmentation: softmax of the logits; each point takes its most likely class (0 = background,
+   class ``c`` = obj_id ``CLASS_OBJ_IDS[c - 1]``).
+2. Centre voting: the centre votes ``point + centre_offset`` of every segmented class are
+   clustered by Gaussian mean shift, all classes in one batched call; the densest mode is the
+   object centre. The segmentation is then refined: a class keeps only its points whose centre
+   vote lies within ``refine_radius_factor`` x the object radius of that centre.
+3. Keypoint voting: for every object with at least ``min_points`` refined points, the 8 keypoint
+   vote sets ``point + keypoint_offset_j`` and the centre votes of the refined points (9 sets per
+   object, all objects in one batched call) are clustered; their modes are the keypoints.
+4. Fit: the least-squares rigid transform (Kabsch) from the model keypoints (object frame) to the
+   clustered ones gives ``T_ref_obj``; with ``T_world_ref`` also ``T_world_obj = T_world_ref @
+   T_ref_obj``.
+
+An object that cannot be estimated (no points, too few refined points, degenerate keypoints, no
+model) is reported missing with a reason; no pose is ever made up. Everything the workbench draws
+is kept in a :class:`Trace`, so nothing needs recomputing there.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from mv6d.data.dataset import (
+    CLASS_OBJ_IDS,
+    NUM_CLASSES,
+    MultiViewBatch,
+    MultiViewSample,
+    collate_multiview,
+    keypoints_by_obj_id,
+)
+from mv6d.data.models import NUM_KEYPOINTS
+from mv6d.geometry.se3 import compose, make_transform, validate_transform
+from mv6d.metrics import ObjectResult, pose_errors
+from mv6d.pose.fit import fit_rigid_transform
+from mv6d.pose.meanshift import mean_shift
+
+__all__ = [
+    "InferenceConfig",
+    "ObjectTrace",
+    "Trace",
+    "TIMING_KEYS",
+    "poses_from_predictions",
+    "run_inference",
+    "trace_to_results",
+]
+
+TIMING_KEYS: tuple[str, ...] = (
+    "network", "segmentation", "centre_voting", "keypoint_voting", "fit", "total",
+)  # fmt: skip
+"""Keys of :attr:`Trace.timings_ms`; ``"network"`` only where a network was run."""
+
+NO_POINTS = "no points segmented"
+NO_MODEL = "no object model given"
+
+
+@dataclass(frozen=True)
+class InferenceConfig:
+    """Settings of the voting and fitting stages."""
+
+    bandwidth_m: float = 0.04
+    """Gaussian mean-shift kernel bandwidth, metres (0.04 after FFB6D's fix); also the inlier
+    radius of a cluster."""
+    refine_radius_factor: float = 0.8
+    """Keep points whose centre vote is within this factor x object radius of the cluster centre."""
+    min_points: int = 10
+    """An object with fewer refined points than this is reported missing."""
+    max_iter: int = 300
+    """Most mean-shift iterations."""
+    use_centre_in_fit: bool = True
+    """Fit with the 8 keypoints and the centre (9 correspondences); False: the 8 keypoints only."""
+
+    def __post_init__(self) -> None:
+        for name in ("bandwidth_m", "refine_radius_factor"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+                math.isfinite(value) and value > 0
+            ):
+                raise ValueError(f"InferenceConfig.{name} must be a finite number > 0, got {value!r}")
+        for name in ("min_points", "max_iter"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"InferenceConfig.{name} must be an int >= 1, got {value!r}")
+        if not isinstance(self.use_centre_in_fit, bool):
+            raise ValueError(
+                f"InferenceConfig.use_centre_in_fit must be a bool, got {self.use_centre_in_fit!r}"
+            )
+
+
+@dataclass
+class ObjectTrace:
+    """The estimate of one class (one instance per class per scene), with its intermediate steps.
+
+    ``n`` is the number of points segmented as this class, ``n_refined`` the number kept by the
+    centre-radius refinement; reference-frame quantities are in metres.
+    """
+
+    obj_id: int
+    """BOP object id."""
+    found: bool
+    """True when a pose was fitted; then ``T_ref_obj`` (and ``keypoints``) are set."""
+    reason: str
+    """Why the object is missing ("" when found): ``"no points segmented"``, ``"too few inliers
+    (3 < 10)"``, ``"degenerate keypoints: ..."`` or ``"no object model given"``."""
+    point_mask: np.ndarray
+    """``(N,)`` bool: points segmented as this class."""
+    centre_votes: np.ndarray
+    """``(n, 3)`` centre votes ``point + centre_offset`` of those points, in point order."""
+    centre: np.ndarray | None
+    """``(3,)`` mean-shift centre of ``centre_votes``; None without points or model."""
+    refined_mask: np.ndarray
+    """``(N,)`` bool: the segmented points whose centre vote lies within
+    ``refine_radius_factor x radius`` of ``centre``."""
+    keypoint_votes: np.ndarray
+    """``(n_refined, 8, 3)`` keypoint votes ``point + keypoint_offset_j`` of the refined points."""
+    keypoints: np.ndarray | None
+    """``(9, 3)`` clustered 8 keypoints, then the clustered centre (centre votes of the refined
+    points); None where not clustered (fewer than ``min_points`` refined points)."""
+    keypoint_inliers: np.ndarray
+    """``(9, n_refined)`` bool: votes within the bandwidth of each clustered keypoint (all False
+    where not clustered)."""
+    T_ref_obj: np.ndarray | None
+    """``(4, 4)`` fitted pose in the reference frame; None when missing."""
+    T_world_obj: np.ndarray | None
+    """``(4, 4)`` ``T_world_ref @ T_ref_obj``; None when missing or without ``T_world_ref``."""
+
+
+@dataclass
+class Trace:
+    """Everything one inference produced, for the metrics and the workbench (numpy, metres)."""
+
+    points: np.ndarray
+    """``(N, 3)`` input points in the reference frame."""
+    view_index: np.ndarray
+    """``(N,)`` int64 index of the view that saw each point (into the view list)."""
+    class_probs: np.ndarray
+    """``(N, C)`` float32 softmax of the segmentation logits, ``C = NUM_CLASSES``."""
+    labels: np.ndarray
+    """``(N,)`` int64 argmax class of each point (0 = background)."""
+    refined_labels: np.ndarray
+    """``(N,)`` int64: ``labels`` where the point is in its class's ``refined_mask``, else 0."""
+    objects: dict[int, ObjectTrace]
+    """By obj_id, one entry for every class of ``CLASS_OBJ_IDS`` (missing ones ``found=False``)."""
+    T_world_ref: np.ndarray | None
+    """``(4, 4)`` pose of the reference frame in the world, when given."""
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    """Wall-clock milliseconds per stage (``TIMING_KEYS``), synchronised on CUDA."""
+
+
+# -- input checks -------------------------------------------------------------------------------
+
+
+def _as_tensor(x: torch.Tensor | np.ndarray, name: str, shape: tuple[int | None, ...]) -> torch.Tensor:
+    """``x`` as a floating torch tensor of ``shape`` (None = any size); ValueError otherwise."""
+    if isinstance(x, np.ndarray):
+        if not (np.issubdtype(x.dtype, np.floating) or np.issubdtype(x.dtype, np.integer)):
+            raise ValueError(f"{name} must be a real numeric array, got dtype {x.dtype}")
+        x = torch.from_numpy(np.ascontiguousarray(x))
+    elif not isinstance(x, torch.Tensor):
+        raise ValueError(f"{name} must be a torch.Tensor or np.ndarray, got {type(x).__name__}")
+    if x.ndim != len(shape) or any(s is not None and d != s for d, s in zip(x.shape, shape)):
+        want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+        raise ValueError(f"{name} must have shape {want}, got {tuple(x.shape)}")
+    x = x.detach()  # predictions may come from a graph; inference never backpropagates
+    if not x.is_floating_point():
+        x = x.to(torch.float64)
+    if not bool(torch.isfinite(x).all()):
+        raise ValueError(f"{name} must be finite, got NaN or inf")
+    return x
+
+
+def _check_models(
+    model_keypoints: Mapping[int, np.ndarray], object_radius_m: Mapping[int, float]
+) -> tuple[dict[int, np.ndarray], dict[int, float]]:
+    """Validated keypoints ``{obj_id: (9, 3)}`` and radii ``{obj_id: metres}`` with equal keys."""
+    if not isinstance(model_keypoints, Mapping) or not isinstance(object_radius_m, Mapping):
+        raise ValueError(
+            "model_keypoints and object_radius_m must be mappings by obj_id, got "
+            f"{type(model_keypoints).__name__} and {type(object_radius_m).__name__}"
+        )
+    keypoints = keypoints_by_obj_id(model_keypoints)
+    radius_ids = {int(k) for k in object_radius_m}
+    if radius_ids != set(keypoints):
+        raise ValueError(
+            "object_radius_m must have the obj_ids of model_keypoints "
+            f"{sorted(keypoints)}, got {sorted(radius_ids)}"
+        )
+    radii: dict[int, float] = {}
+    for obj_id, r in object_radius_m.items():
+        if isinstance(r, bool) or not isinstance(r, (int, float, np.floating, np.integer)) or not (
+            math.isfinite(r) and r > 0
+        ):
+            raise ValueError(f"object_radius_m[{obj_id}] must be a finite number > 0 metres, got {r!r}")
+        radii[int(obj_id)] = float(r)
+    return keypoints, radii
+
+
+# -- helpers ------------------------------------------------------------------------------------
+
+
+def _clock(device: torch.device) -> Callable[[], float]:
+    """A clock in milliseconds that first waits for queued CUDA work, so stages time honestly."""
+
+    def now() -> float:
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        return time.perf_counter() * 1e3
+
+    return now
+
+
+def _pack(sets: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pad vote sets ``(n_i, 3)`` into ``(G, max n_i, 3)`` with a ``(G, max n_i)`` validity mask.
+
+    Set ``i`` fills the first ``n_i`` slots, so its votes keep their order and index.
+    """
+    ref = sets[0]
+    width = max(1, max(s.shape[0] for s in sets))
+    votes = torch.zeros((len(sets), width, 3), dtype=ref.dtype, device=ref.device)
+    mask = torch.zeros((len(sets), width), dtype=torch.bool, device=ref.device)
+    for i, s in enumerate(sets):
+        votes[i, : s.shape[0]] = s
+        mask[i, : s.shape[0]] = True
+    return votes, mask
+
+
+def _empty_object(obj_id: int, point_mask: np.ndarray, centre_votes: np.ndarray, reason: str) -> ObjectTrace:
+    n = point_mask.shape[0]
+    return ObjectTrace(
+        obj_id=obj_id,
+        found=False,
+        reason=reason,
+        point_mask=point_mask,
+        centre_votes=centre_votes,
+        centre=None,
+        refined_mask=np.zeros(n, dtype=bool),
+        keypoint_votes=np.zeros((0, NUM_KEYPOINTS, 3)),
+        keypoints=None,
+        keypoint_inliers=np.zeros((NUM_KEYPOINTS + 1, 0), dtype=bool),
+        T_ref_obj=None,
+        T_world_obj=None,
+    )
+
+
+# -- the pipeline -------------------------------------------------------------------------------
+
+
+@torch.no_grad()
+def poses_from_predictions(
+    points: torch.Tensor | np.ndarray,
+    seg_logits: torch.Tensor | np.ndarray,
+    centre_offsets: torch.Tensor | np.ndarray,
+    keypoint_offsets: torch.Tensor | np.ndarray,
+    model_keypoints: Mapping[int, np.ndarray],
+    cfg: InferenceConfig,
+    object_radius_m: Mapping[int, float],
+    T_world_ref: np.ndarray | None = None,
+    view_index: torch.Tensor | np.ndarray | None = None,
+) -> Trace:
+    """Segment, vote, cluster and fit the pose of every class from point-wise predictions.
+
+    The mean shift runs on the device of ``points`` (torch input) or on the CPU (numpy input),
+    in float64 if ``points`` is float64, else float32.
+
+    Args:
+        points: ``(N, 3)`` points in the reference frame, metres.
+        seg_logits: ``(N, C)`` segmentation logits, ``C = NUM_CLASSES``; class 0 is background,
+            class ``c`` is obj_id ``CLASS_OBJ_IDS[c - 1]``.
+        centre_offsets: ``(N, 3)`` predicted ``centre - point``, metres.
+        keypoint_offsets: ``(N, 8, 3)`` predicted ``keypoint_j - point``, metres.
+        model_keypoints: ``obj_id -> (9, 3)`` model keypoints in the object frame, metres, centre
+            last (``keypoints_by_obj_id``). Classes without an entry are reported missing
+            (``"no object model given"``).
+        cfg: voting and fitting settings.
+        object_radius_m: ``obj_id -> radius`` (half the model diameter), metres, > 0; the same
+            obj_ids as ``model_keypoints``.
+        T_world_ref: ``(4, 4)`` pose of the reference frame in the world; None skips the world
+            poses.
+        view_index: ``(N,)`` integer view of each point, kept in the trace; None means every point
+            comes from view 0 (a single view).
+
+    Returns:
+        The :class:`Trace`; its ``timings_ms`` has every key of ``TIMING_KEYS`` but ``"network"``.
+    """
+    if not isinstance(cfg, InferenceConfig):
+        raise ValueError(f"cfg must be an InferenceConfig, got {type(cfg).__name__}")
+    pts = _as_tensor(points, "points", (None, 3))
+    n = pts.shape[0]
+    logits = _as_tensor(seg_logits, "seg_logits", (n, NUM_CLASSES))
+    c_off = _as_tensor(centre_offsets, "centre_offsets", (n, 3))
+    k_off = _as_tensor(keypoint_offsets, "keypoint_offsets", (n, NUM_KEYPOINTS, 3))
+    device = pts.device
+    for name, t in (("seg_logits", logits), ("centre_offsets", c_off), ("keypoint_offsets", k_off)):
+        if t.device != device:
+            raise ValueError(f"{name} is on {t.device} but points are on {device}")
+    keypoints_obj, radii = _check_models(model_keypoints, object_radius_m)
+    T_wr = None if T_world_ref is None else validate_transform(T_world_ref, "T_world_ref")
+    if T_wr is not None and T_wr.shape != (4, 4):
+        raise ValueError(f"T_world_ref must have shape (4, 4), got {T_wr.shape}")
+    if view_index is None:
+        views = np.zeros(n, dtype=np.int64)
+    else:
+        views = np.asarray(view_index.cpu() if isinstance(view_index, torch.Tensor) else view_index)
+        if views.shape != (n,) or not np.issubdtype(views.dtype, np.integer):
+            raise ValueError(f"view_index must be an integer array of shape ({n},), got {views.dtype} {views.shape}")
+        views = views.astype(np.int64)
+
+    now = _clock(device)
+    timings: dict[str, float] = {}
+    start = now()
+
+    # 1. Segmentation.
+    probs = torch.softmax(logits.to(torch.float32), dim=-1)
+    labels = probs.argmax(dim=-1)
+    labels_np = labels.cpu().numpy().astype(np.int64)
+    t_seg = now()
+    timings["segmentation"] = t_seg - start
+
+    # 2. Centre voting, every segmented class with a model in one mean-shift call.
+    dtype = torch.float64 if pts.dtype == torch.float64 else torch.float32
+    pts_v = pts.to(dtype)
+    centre_votes = pts_v + c_off.to(dtype)
+    objects: dict[int, ObjectTrace] = {}
+    voted: list[int] = []  # obj_ids clustered, in class order
+    masks: dict[int, np.ndarray] = {}
+    indices: dict[int, torch.Tensor] = {}
+    for c, obj_id in enumerate(CLASS_OBJ_IDS, start=1):
+        mask = masks[obj_id] = labels_np == c
+        idx = indices[obj_id] = torch.from_numpy(np.flatnonzero(mask)).to(device)
+        if not mask.any() or obj_id not in keypoints_obj:
+            votes_np = centre_votes[idx].cpu().numpy().astype(np.float64)
+            objects[obj_id] = _empty_object(obj_id, mask, votes_np, NO_MODEL if mask.any() else NO_POINTS)
+        else:
+            voted.append(obj_id)
+    refined_idx: dict[int, torch.Tensor] = {}
+    centres: dict[int, np.ndarray] = {}
+    if voted:
+        sets = [centre_votes[indices[o]] for o in voted]
+        votes, vmask = _pack(sets)
+        result = mean_shift(votes, vmask, bandwidth=cfg.bandwidth_m, max_iter=cfg.max_iter)
+        for i, obj_id in enumerate(voted):
+            centre = result.modes[i]
+            dist = (sets[i] - centre).norm(dim=-1)
+            refined_idx[obj_id] = indices[obj_id][dist <= cfg.refine_radius_factor * radii[obj_id]]
+            centres[obj_id] = centre.cpu().numpy().astype(np.float64)
+    t_centre = now()
+    timings["centre_voting"] = t_centre - t_seg
+
+    # 3. Keypoint voting: 8 keypoint sets + the refined centre votes per object, one call.
+    kp_votes = pts_v[:, None, :] + k_off.to(dtype)  # (N, 8, 3)
+    clustered = [o for o in voted if refined_idx[o].numel() >= cfg.min_points]
+    kp_modes: dict[int, np.ndarray] = {}
+    kp_inliers: dict[int, np.ndarray] = {}
+    if clustered:
+        sets = []
+        for obj_id in clustered:
+            r = refined_idx[obj_id]
+            sets.extend(kp_votes[r, j] for j in range(NUM_KEYPOINTS))
+            sets.append(centre_votes[r])
+        votes, vmask = _pack(sets)
+        result = mean_shift(votes, vmask, bandwidth=cfg.bandwidth_m, max_iter=cfg.max_iter)
+        modes = result.modes.cpu().numpy().astype(np.float64).reshape(len(clustered), NUM_KEYPOINTS + 1, 3)
+        inliers = result.inliers.cpu().numpy().reshape(len(clustered), NUM_KEYPOINTS + 1, -1)
+        for i, obj_id in enumerate(clustered):
+            kp_modes[obj_id] = modes[i]
+            kp_inliers[obj_id] = inliers[i, :, : refined_idx[obj_id].numel()]
+    t_kp = now()
+    timings["keypoint_voting"] = t_kp - t_centre
+
+    # 4. Fit and assemble the per-object traces.
+    used = slice(None) if cfg.use_centre_in_fit else slice(0, NUM_KEYPOINTS)
+    for obj_id in voted:
+        r = refined_idx[obj_id]
+        n_ref = r.numel()
+        refined_mask = np.zeros(n, dtype=bool)
+        refined_mask[r.cpu().numpy()] = True
+        reason, T_ref_obj, T_world_obj = "", None, None
+        if obj_id not in kp_modes:
+            reason = f"too few inliers ({n_ref} < {cfg.min_points})"
+        else:
+            try:
+                R, t = fit_rigid_transform(keypoints_obj[obj_id][used], kp_modes[obj_id][used])
+            except ValueError as exc:
+                reason = f"degenerate keypoints: {exc}"
+            else:
+                T_ref_obj = make_transform(R, t)
+                T_world_obj = None if T_wr is None else compose(T_wr, T_ref_obj)
+        objects[obj_id] = ObjectTrace(
+            obj_id=obj_id,
+            found=T_ref_obj is not None,
+            reason=reason,
+            point_mask=masks[obj_id],
+            centre_votes=centre_votes[indices[obj_id]].cpu().numpy().astype(np.float64),
+            centre=centres[obj_id],
+            refined_mask=refined_mask,
+            keypoint_votes=kp_votes[r].cpu().numpy().astype(np.float64),
+            keypoints=kp_modes.get(obj_id),
+            keypoint_inliers=kp_inliers.get(obj_id, np.zeros((NUM_KEYPOINTS + 1, n_ref), dtype=bool)),
+            T_ref_obj=T_ref_obj,
+            T_world_obj=T_world_obj,
+        )
+    refined_labels = np.zeros(n, dtype=np.int64)
+    for c, obj_id in enumerate(CLASS_OBJ_IDS, start=1):
+        refined_labels[objects[obj_id].refined_mask] = c
+    trace = Trace(
+        points=pts.cpu().numpy().copy(),  # never a view of the caller's array
+        view_index=views,
+        class_probs=probs.cpu().numpy(),
+        labels=labels_np,
+        refined_labels=refined_labels,
+        objects={o: objects[o] for o in CLASS_OBJ_IDS},
+        T_world_ref=T_wr,
+        timings_ms=timings,
+    )
+    end = now()
+    timings["fit"] = end - t_kp
+    timings["total"] = end - start
+    return trace
+
+
+def _module_device(model: torch.nn.Module) -> torch.device:
+    """Device of the model's first parameter or buffer; the CPU for a model with neither."""
+    for tensor in (*model.parameters(), *model.buffers()):
+        return tensor.device
+    return torch.device("cpu")
+
+
+def run_inference(
+    model: torch.nn.Module,
+    batch: MultiViewBatch | MultiViewSample,
+    model_keypoints: Mapping[int, np.ndarray],
+    object_radius_m: Mapping[int, float],
+    cfg: InferenceConfig,
+    T_world_ref: np.ndarray | None = None,
+) -> Trace:
+    """Run the network on one sample and estimate every pose (:func:`poses_from_predictions`).
+
+    The batch is moved to the model's device; the network runs in eval mode without autograd,
+    and the model's training flag is restored afterwards.
+
+    Args:
+        model: ``model(batch) -> NetOutput`` with ``seg_logits (1, N, C)``, ``centre_offsets
+            (1, N, 3)`` and ``keypoint_offsets (1, N, 8, 3)`` (``mv6d.model.network``).
+        batch: a ``MultiViewBatch`` of one sample, or a ``MultiViewSample``.
+        model_keypoints, object_radius_m, cfg, T_world_ref: as in :func:`poses_from_predictions`.
+
+    Returns:
+        The :class:`Trace`; ``timings_ms["network"]`` is the forward pass, ``"total"`` the
+        network plus the pose stages.
+    """
+    if not isinstance(model, torch.nn.Module):
+        raise ValueError(f"model must be a torch.nn.Module, got {type(model).__name__}")
+    if isinstance(batch, MultiViewSample):
+        batch = collate_multiview([batch])
+    elif not isinstance(batch, MultiViewBatch):
+        raise ValueError(f"batch must be a MultiViewBatch or MultiViewSample, got {type(batch).__name__}")
+    if batch.points.shape[0] != 1:
+        raise ValueError(f"batch must hold one sample, got B = {batch.points.shape[0]}")
+    device = _module_device(model)
+    batch = batch.to(device)
+    now = _clock(device)
+    was_training = model.training
+    model.eval()
+    try:
+        with torch.no_grad():
+            start = now()
+            out = model(batch)
+            network_ms = now() - start
+    finally:
+        model.train(was_training)
+    for name in ("seg_logits", "centre_offsets", "keypoint_offsets"):
+        value = getattr(out, name, None)
+        if not isinstance(value, torch.Tensor) or value.ndim < 1 or value.shape[0] != 1:
+            raise ValueError(
+                f"model output must have a tensor {name} with batch size 1, got "
+                f"{type(value).__name__} {tuple(getattr(value, 'shape', ()))}"
+            )
+    trace = poses_from_predictions(
+        batch.points[0],
+        out.seg_logits[0],
+        out.centre_offsets[0],
+        out.keypoint_offsets[0],
+        model_keypoints,
+        cfg,
+        object_radius_m,
+        T_world_ref=T_world_ref,
+        view_index=batch.view_index[0],
+    )
+    trace.timings_ms = {"network": network_ms, **trace.timings_ms}
+    trace.timings_ms["total"] += network_ms
+    return trace
+
+
+def trace_to_results(
+    trace: Trace,
+    T_ref_obj_gt: Mapping[int, np.ndarray],
+    model_points: Mapping[int, np.ndarray],
+    scene_id: int,
+    names: Mapping[int, str],
+    symmetric: Mapping[int, bool] | None = None,
+) -> list[ObjectResult]:
+    """Pose errors of every ground-truth object of one scene, for ``mv6d.metrics.summarize``.
+
+    Only the objects of ``T_ref_obj_gt`` are scored (which ones count, e.g. the visible ones, is
+    the caller's choice); an estimate of a class absent from it is not a result. A missing object
+    gets ``inf`` distances (a failure at every threshold).
+
+    Args:
+        trace: the scene's :class:`Trace`.
+        T_ref_obj_gt: ``obj_id -> (4, 4)`` ground-truth pose in the reference frame.
+        model_points: ``obj_id -> (M, 3)`` model points (object frame, metres) for the metrics.
+        scene_id: the scene.
+        names: ``obj_id -> class name``.
+        symmetric: ``obj_id -> symmetric?`` (selects ADD-S for ADD(-S)); None: none symmetric,
+            as for all MV-YCB objects.
+
+    Returns:
+        One ``ObjectResult`` per ground-truth object, by ascending obj_id.
+    """
+    if not isinstance(trace, Trace):
+        raise ValueError(f"trace must be a Trace, got {type(trace).__name__}")
+    results = []
+    for obj_id in sorted(int(o) for o in T_ref_obj_gt):
+        for what, table in (("trace.objects", trace.objects), ("model_points", model_points), ("names", names)):
+            if obj_id not in table:
+                raise ValueError(f"{what} has no entry for ground-truth obj_id {obj_id}")
+        if symmetric is not None and obj_id not in symmetric:
+            raise ValueError(f"symmetric has no entry for ground-truth obj_id {obj_id}")
+        T_gt = validate_transform(T_ref_obj_gt[obj_id], f"T_ref_obj_gt[{obj_id}]")
+        est = trace.objects[obj_id].T_ref_obj
+        R_est, t_est = (None, None) if est is None else (est[:3, :3], est[:3, 3])
+        errors = pose_errors(
+            R_est, t_est, T_gt[:3, :3], T_gt[:3, 3], model_points[obj_id],
+            symmetric=bool(symmetric[obj_id]) if symmetric is not None else False,
+        )  # fmt: skip
+        results.append(ObjectResult(scene_id=int(scene_id), obj_id=obj_id, name=names[obj_id], errors=errors))
+    return results
