@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +32,10 @@ from mv6d.data.textures import procedural_vertex_colors
 from mv6d.pose.keypoints import object_keypoints
 
 REPO = Path(__file__).resolve().parents[1]
-GOOGLE_DIR = Path(__file__).resolve().parents[2] / "shared" / "ycb_google16k"
+# The real textured models lie next to the checkout (../shared); MV6D_YCB_GOOGLE16K points elsewhere.
+GOOGLE_DIR = Path(
+    os.environ.get("MV6D_YCB_GOOGLE16K", Path(__file__).resolve().parents[2] / "shared" / "ycb_google16k")
+)
 
 
 @pytest.fixture(scope="session")
@@ -42,7 +46,7 @@ def shipped() -> list[ObjectModel]:
 @pytest.fixture(scope="session")
 def google_dir() -> Path:
     if not (GOOGLE_DIR / "002_master_chef_can" / "google_16k" / "textured.obj").is_file():
-        pytest.fail(f"the real YCB google_16k models must be at {GOOGLE_DIR} (next to the repository)")
+        pytest.fail(f"the real YCB google_16k models must be at {GOOGLE_DIR} (next to the repository, or set MV6D_YCB_GOOGLE16K)")
     return GOOGLE_DIR
 
 
