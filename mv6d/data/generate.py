@@ -73,6 +73,13 @@ def _init_worker(rig: str, models_dir: str | None, depth_noise_m: float) -> None
     _worker_state["depth_noise_m"] = depth_noise_m
 
 
+def _close_worker() -> None:
+    renderer = _worker_state.pop("renderer", None)
+    if renderer is not None:
+        renderer.close()  # type: ignore[attr-defined]
+    _worker_state.clear()
+
+
 def _make_scene(args: tuple[str, int]) -> SceneOutcome:
     from mv6d.data.synth.scene import synthesize_scene
 
@@ -148,14 +155,26 @@ def generate_dataset(
     tasks = [(str(out), int(i)) for i in scene_ids]
     init_args = (rig, str(models_dir) if models_dir else None, depth_noise_m)
     bar = tqdm(total=len(tasks), unit="scene", desc=f"generate {rig}", disable=not progress, dynamic_ncols=True)
-    # spawn, not fork: OpenGL contexts and pybullet do not survive a fork.
-    with mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=init_args) as pool:
-        for outcome in pool.imap_unordered(_make_scene, tasks):
-            outcomes.append(outcome)
-            if outcome.status == "failed":
-                bar.write(f"scene {outcome.scene_id} FAILED: {outcome.message}")
-            bar.update(1)
-            bar.set_postfix(failed=sum(o.status == "failed" for o in outcomes))
+
+    def record(outcome: SceneOutcome) -> None:
+        outcomes.append(outcome)
+        if outcome.status == "failed":
+            bar.write(f"scene {outcome.scene_id} FAILED: {outcome.message}")
+        bar.update(1)
+        bar.set_postfix(failed=sum(o.status == "failed" for o in outcomes))
+
+    if workers == 1:  # in this process: no start-up cost, and easy to debug
+        _init_worker(*init_args)
+        try:
+            for task in tasks:
+                record(_make_scene(task))
+        finally:
+            _close_worker()
+    else:
+        # spawn, not fork: OpenGL contexts and pybullet do not survive a fork.
+        with mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=init_args) as pool:
+            for outcome in pool.imap_unordered(_make_scene, tasks):
+                record(outcome)
     bar.close()
     shutil.rmtree(out / ".tmp", ignore_errors=True)
     fmt.save_split_json(out)

@@ -1,0 +1,156 @@
+"""The dataset generator on real renders: determinism, resumability, kill safety, geometry."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from mv6d.data import format as fmt
+from mv6d.data import generate as gen
+from mv6d.geometry.camera import backproject_depth
+from mv6d.geometry.se3 import transform_points
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def fixcam_root(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("fixcam")
+    report = gen.generate_dataset("fixcam", [7], root, workers=1, progress=False)
+    assert report.written == [7] and not report.failed
+    return root
+
+
+@pytest.fixture(scope="module")
+def wigglecam_root(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("wigglecam")
+    report = gen.generate_dataset("wigglecam", [7], root, workers=1, progress=False)
+    assert report.written == [7] and not report.failed
+    return root
+
+
+def _files(scene_path: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(scene_path)): p.read_bytes() for p in sorted(scene_path.rglob("*")) if p.is_file()}
+
+
+def test_parse_scene_range():
+    assert gen.parse_scene_range("0:3") == [0, 1, 2]
+    assert gen.parse_scene_range("5,1:3") == [1, 2, 5]
+    for bad in ("3:3", "a:b", "-1", "1:"):
+        with pytest.raises(ValueError, match="scene"):
+            gen.parse_scene_range(bad)
+
+
+def test_dataset_files_and_rerun_skips(fixcam_root):
+    assert (fixcam_root / "camera.json").is_file()
+    assert (fixcam_root / "models" / "models_info.json").is_file()
+    assert fmt.load_split_json(fixcam_root) == {"train": [7], "test": []}
+    assert fmt.is_complete_scene(fmt.scene_dir(fixcam_root, 7))
+    assert not (fixcam_root / ".tmp").exists()
+    before = _files(fmt.scene_dir(fixcam_root, 7))
+    report = gen.generate_dataset("fixcam", [7], fixcam_root, workers=1, progress=False)
+    assert report.skipped == [7] and report.written == []
+    assert _files(fmt.scene_dir(fixcam_root, 7)) == before
+
+
+def test_scene_is_byte_identical_across_runs_and_worker_pools(fixcam_root, tmp_path):
+    # A second run in a pool of worker processes must give the very same files.
+    report = gen.generate_dataset("fixcam", [7], tmp_path, workers=2, progress=False)
+    assert report.written == [7]
+    first, second = _files(fmt.scene_dir(fixcam_root, 7)), _files(fmt.scene_dir(tmp_path, 7))
+    assert first.keys() == second.keys()
+    different = [name for name in first if first[name] != second[name]]
+    assert not different
+
+
+def _object_points_world(scene: fmt.SceneRecord, view: int, k: int, poses: np.ndarray) -> np.ndarray:
+    depth = np.where(scene.masks_visib[view, k], scene.depth_m[view], 0.0)
+    points_cam, _ = backproject_depth(depth, scene.intrinsics)
+    return transform_points(poses[view], points_cam)
+
+
+def _median_cross_view_distance(scene: fmt.SceneRecord, poses: np.ndarray, min_px: int = 400) -> dict[int, float]:
+    """Per object seen well in two views: median distance from view-b points to view-a points."""
+    out = {}
+    for k, obj_id in enumerate(scene.obj_ids):
+        seen = [v for v in range(scene.num_views) if scene.masks_visib[v, k].sum() >= min_px]
+        dists = []
+        for a in seen:
+            for b in seen:
+                if a < b:
+                    tree = cKDTree(_object_points_world(scene, a, k, poses))
+                    dists.append(np.median(tree.query(_object_points_world(scene, b, k, poses))[0]))
+        if dists:
+            out[int(obj_id)] = float(np.median(dists))
+    return out
+
+
+def test_true_poses_align_objects_across_views(fixcam_root):
+    scene = fmt.load_scene(fmt.scene_dir(fixcam_root, 7))
+    medians = _median_cross_view_distance(scene, scene.T_world_cam)
+    assert len(medians) >= 5, medians
+    # Two views see different sides of an object, so only the overlap matches: the median over a
+    # view's points is small where geometry is shared, and the pixel footprint is ~1.3 mm.
+    assert np.median(list(medians.values())) < 3e-3, medians
+
+
+def test_wigglecam_nominal_poses_do_not_align(wigglecam_root):
+    scene = fmt.load_scene(fmt.scene_dir(wigglecam_root, 7))
+    assert scene.T_world_cam_nominal is not None
+    assert not np.allclose(scene.T_world_cam_nominal, scene.T_world_cam)
+    true = np.median(list(_median_cross_view_distance(scene, scene.T_world_cam).values()))
+    nominal = np.median(list(_median_cross_view_distance(scene, scene.T_world_cam_nominal).values()))
+    assert true < 3e-3
+    assert nominal > 2 * true and nominal > 3e-3, (true, nominal)
+
+
+def test_failing_scene_is_reported_and_run_goes_on(tmp_path, monkeypatch):
+    import mv6d.data.synth.scene as scene_module
+
+    real = scene_module.synthesize_scene
+
+    def flaky(rig_name, scene_id, *args, **kwargs):
+        if scene_id == 1:
+            raise RuntimeError("objects kept falling out of the bowl")
+        return real(rig_name, scene_id, *args, **kwargs)
+
+    monkeypatch.setattr(scene_module, "synthesize_scene", flaky)
+    report = gen.generate_dataset("fixcam", [0, 1], tmp_path, workers=1, progress=False)
+    assert report.written == [0]
+    assert "falling out of the bowl" in report.failed[1]
+    assert not fmt.scene_dir(tmp_path, 1).exists()
+    assert not (tmp_path / ".tmp").exists()
+
+
+def test_kill_then_rerun_leaves_only_complete_scenes(tmp_path):
+    root = tmp_path / "ds"
+    cmd = [sys.executable, "-m", "mv6d", "generate", "--rig", "fixcam", "--scenes", "0:3", "--out", str(root), "--workers", "1"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 240
+        # Kill while the second scene is being made: the first one is in place, .tmp holds the next.
+        while time.monotonic() < deadline and not (root / "train" / "000000").is_dir():
+            time.sleep(0.2)
+        assert (root / "train" / "000000").is_dir(), "the generator wrote no scene in time"
+        time.sleep(1.0)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    for scene_path in (root / "train").iterdir():
+        assert fmt.is_complete_scene(scene_path), f"half scene left by the kill: {scene_path}"
+
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "mean visible fraction per object" in out.stdout or "already complete" in out.stdout
+    for scene_id in range(3):
+        scene = fmt.load_scene(fmt.scene_dir(root, scene_id))
+        assert scene.num_views == 3 and len(scene.obj_ids) == 11
+    assert not (root / ".tmp").exists()
