@@ -8,7 +8,8 @@ import pytest
 from mv6d.data.format import SceneRecord
 from mv6d.data.models import load_object_models
 from mv6d.data.synth.render import SceneRenderer
-from mv6d.data.synth.scene import SceneSample, mask_bboxes, synthesize_scene
+from mv6d.data.format import mask_bboxes
+from mv6d.data.synth.scene import SceneSample, synthesize_scene
 from mv6d.geometry.camera import MVYCB_INTRINSICS
 
 _ARRAYS = ("obj_ids", "T_world_obj", "T_world_cam_true", "T_world_cam_nominal", "rgb", "depth_m",

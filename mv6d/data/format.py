@@ -150,12 +150,27 @@ def _read_png(path: Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
     return image
 
 
-def _bbox_xywh(mask: np.ndarray) -> list[int]:
-    """BOP bbox [x, y, w, h] of a boolean mask; [-1, -1, -1, -1] when empty (BOP's convention)."""
-    ys, xs = np.nonzero(mask)
-    if len(xs) == 0:
-        return [-1, -1, -1, -1]
-    return [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)]
+def mask_bboxes(masks: np.ndarray) -> np.ndarray:
+    """BOP boxes [x, y, w, h] (pixels, inclusive extent) of boolean masks; [-1, -1, -1, -1] if empty.
+
+    Args:
+        masks: (..., H, W) bool.
+
+    Returns:
+        (..., 4) int64.
+    """
+    masks = np.asarray(masks, dtype=bool)
+    if masks.ndim < 2:
+        raise ValueError(f"masks must have shape (..., H, W), got {masks.shape}")
+    rows, cols = masks.any(axis=-1), masks.any(axis=-2)  # (..., H), (..., W)
+    H, W = masks.shape[-2:]
+    y0 = np.argmax(rows, axis=-1)
+    y1 = H - 1 - np.argmax(rows[..., ::-1], axis=-1)
+    x0 = np.argmax(cols, axis=-1)
+    x1 = W - 1 - np.argmax(cols[..., ::-1], axis=-1)
+    boxes = np.stack([x0, y0, x1 - x0 + 1, y1 - y0 + 1], axis=-1).astype(np.int64)
+    boxes[~rows.any(axis=-1)] = -1
+    return boxes
 
 
 def _pose_mm(T: np.ndarray) -> tuple[list[float], list[float]]:
@@ -180,6 +195,7 @@ def save_scene(out_dir: Path, scene: SceneRecord) -> None:
     scene_gt: dict[str, Any] = {}
     scene_gt_info: dict[str, Any] = {}
     fract = scene.visib_fract()
+    boxes_full, boxes_visib = mask_bboxes(scene.masks_full), mask_bboxes(scene.masks_visib)
     for im in range(scene.num_views):
         T_cam_world = invert_transform(scene.T_world_cam[im])
         R_w2c, t_w2c = _pose_mm(T_cam_world)
@@ -206,8 +222,8 @@ def save_scene(out_dir: Path, scene: SceneRecord) -> None:
             _write_png(out_dir / "mask_visib" / f"{im:06d}_{gt:06d}.png", visib.astype(np.uint8) * 255)
             infos.append(
                 {
-                    "bbox_obj": _bbox_xywh(full),
-                    "bbox_visib": _bbox_xywh(visib),
+                    "bbox_obj": [int(x) for x in boxes_full[im, gt]],
+                    "bbox_visib": [int(x) for x in boxes_visib[im, gt]],
                     "px_count_all": int(full.sum()),
                     "px_count_valid": int((full & valid).sum()),
                     "px_count_visib": int(visib.sum()),

@@ -14,7 +14,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from mv6d.data.format import SceneRecord
+from mv6d.data.format import SceneRecord, mask_bboxes
 from mv6d.data.synth.environment import EnvironmentConfig, sample_environment
 from mv6d.data.synth.physics import PhysicsConfig, drop_objects
 from mv6d.data.synth.render import SceneRenderer, add_depth_noise
@@ -22,30 +22,7 @@ from mv6d.data.synth.rigs import RIGS, sample_cameras, scene_rng
 from mv6d.geometry.camera import Intrinsics
 from mv6d.geometry.se3 import invert_transform
 
-__all__ = ["SceneSample", "synthesize_scene", "mask_bboxes"]
-
-
-def mask_bboxes(masks: np.ndarray) -> np.ndarray:
-    """BOP boxes [x, y, w, h] (pixels, inclusive extent) of boolean masks; [-1, -1, -1, -1] if empty.
-
-    Args:
-        masks: (..., H, W) bool.
-
-    Returns:
-        (..., 4) int64.
-    """
-    masks = np.asarray(masks, dtype=bool)
-    if masks.ndim < 2:
-        raise ValueError(f"masks must have shape (..., H, W), got {masks.shape}")
-    rows, cols = masks.any(axis=-1), masks.any(axis=-2)  # (..., H), (..., W)
-    H, W = masks.shape[-2:]
-    y0 = np.argmax(rows, axis=-1)
-    y1 = H - 1 - np.argmax(rows[..., ::-1], axis=-1)
-    x0 = np.argmax(cols, axis=-1)
-    x1 = W - 1 - np.argmax(cols[..., ::-1], axis=-1)
-    boxes = np.stack([x0, y0, x1 - x0 + 1, y1 - y0 + 1], axis=-1).astype(np.int64)
-    boxes[~rows.any(axis=-1)] = -1
-    return boxes
+__all__ = ["SceneSample", "synthesize_scene"]
 
 
 @dataclass(frozen=True)

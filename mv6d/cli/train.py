@@ -1,0 +1,95 @@
+"""``mv6d train``: train MV6D on an MV-YCB dataset, or resume a run (one or many processes)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Literal
+
+
+def train(
+    config: str = "cpu",
+    data: Path = Path("data/mv-ycb-fixcam"),
+    out: Path = Path("runs/fixcam"),
+    steps: int = 10000,
+    resume: bool = False,
+    base_lr: float = 1e-5,
+    max_lr: float = 1e-3,
+    cycle_steps: int | None = None,
+    batch_size: int = 2,
+    view_counts: tuple[int, ...] | None = None,
+    points_per_view: int | None = None,
+    augment: bool = True,
+    models: Path | None = None,
+    eval_every: int = 1000,
+    eval_scenes: int = 4,
+    checkpoint_every: int = 1000,
+    log_every: int = 50,
+    num_workers: int = 2,
+    seed: int = 0,
+    amp: Literal["none", "bf16", "fp16"] = "none",
+    device: str = "auto",
+    progress: bool = True,
+) -> int:
+    """Train the network; OUT gets config.json, latest.pt (every --checkpoint-every steps) and
+    metrics.jsonl (losses, and ADD-S / ADD(-S) AUC on a few test scenes every --eval-every steps).
+
+    Several GPUs: ``torchrun --nproc_per_node G -m mv6d train ...`` (the batch size is per process).
+
+    Args:
+        config: Network preset: "paper" (the paper's sizes, for GPUs) or "cpu" (small).
+        data: Dataset root written by ``mv6d generate``.
+        out: Run folder; it must not hold a checkpoint unless --resume is given.
+        steps: Optimiser steps of the whole run (a resumed run may raise it).
+        resume: Continue the run in OUT exactly where its checkpoint stopped.
+        base_lr: Lowest learning rate of the triangular2 cycles.
+        max_lr: Peak learning rate of the first cycle (halved every cycle).
+        cycle_steps: Steps of one full learning-rate cycle; default: a third of the run.
+        batch_size: Samples per batch of the largest view count (smaller counts get more).
+        view_counts: View counts to train on; default: from the dataset's rig (FixCam and
+            WiggleCam: all cameras; MovingCam: 1 up to all).
+        points_per_view: Points drawn per view; default: the preset's.
+        augment: RGB augmentation of the training images.
+        models: Object models folder; default: DATA/models, else the project's assets/models.
+        eval_every: Evaluate every this many steps (0: never).
+        eval_scenes: Test scenes used by each evaluation.
+        checkpoint_every: Write OUT/latest.pt every this many steps.
+        log_every: Append the losses to metrics.jsonl every this many steps.
+        num_workers: Data-loader worker processes per training process.
+        seed: Seed of the weights, the batch order and the samples' random draws.
+        amp: Mixed precision on CUDA: none, bf16 or fp16 (ignored on the CPU).
+        device: auto (CUDA where available), cpu, cuda or cuda:N.
+        progress: Show a progress bar.
+
+    Returns:
+        0 once the run has reached --steps.
+    """
+    from mv6d.model.config import MODEL_PRESETS
+    from mv6d.train.trainer import CHECKPOINT_NAME, TrainConfig, resolve_config
+    from mv6d.train.trainer import train as run_training
+
+    # Checks that need no training, so that a wrong argument fails at once with a clear message.
+    if config not in MODEL_PRESETS:
+        raise SystemExit(f"mv6d train: unknown config {config!r}; choose one of {sorted(MODEL_PRESETS)}")
+    if not Path(data).is_dir():
+        raise SystemExit(f"mv6d train: data folder {data} does not exist (write one with `mv6d generate`)")
+    checkpoint = Path(out) / CHECKPOINT_NAME
+    if resume and not checkpoint.is_file():
+        raise SystemExit(f"mv6d train: cannot resume, {checkpoint} does not exist")
+    if not resume and checkpoint.exists():
+        raise SystemExit(f"mv6d train: {checkpoint} already exists; pass --resume to continue that run or choose another --out")
+    try:
+        cfg = TrainConfig(
+            data=Path(data), out=Path(out), model=config, steps=steps, base_lr=base_lr, max_lr=max_lr,
+            cycle_steps=cycle_steps, base_batch_size=batch_size, view_counts=view_counts,
+            points_per_view=points_per_view, augment=augment, models_dir=models, eval_every=eval_every,
+            eval_scenes=eval_scenes, checkpoint_every=checkpoint_every, log_every=log_every,
+            num_workers=num_workers, seed=seed, amp=amp, device=device, progress=progress,
+        )  # fmt: skip
+        resolve_config(cfg)  # data layout and rig
+    except ValueError as exc:
+        raise SystemExit(f"mv6d train: {exc}") from None
+    path = run_training(cfg, resume=resume)
+    if os.environ.get("RANK", "0") == "0":  # under torchrun, one line, not one per process
+        print(f"checkpoint: {path}")
+    return 0

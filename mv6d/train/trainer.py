@@ -1,0 +1,597 @@
+"""The MV6D training loop (paper Sec. IV-C), nanoGPT-style: one function that reads top to bottom.
+
+Data: every training scene paired with every view list of the rig's view counts (all
+combinations, each in all its cyclic rotations, ``training_view_lists``); each batch holds one
+view count, lower counts in bigger batches (``ViewCountBatchSampler``). Optimiser: Adam with the
+triangular2 cyclical learning rate, stepped once per optimiser step. Loss: ``mv6d.train.loss``.
+
+Steps, not epochs, index everything: step ``s`` belongs to epoch ``s // steps_per_epoch`` at
+position ``s % steps_per_epoch`` of that epoch's batch order, and the batch order, the samples'
+random draws and the schedule are pure functions of ``(seed, epoch)`` and ``s``. A checkpoint
+(``OUT/latest.pt``) therefore resumes EXACTLY: model, optimiser, scheduler, grad scaler, step,
+and the random-number states of every rank are restored, the epoch is re-entered at its
+position, and the run continues as if it had never stopped (with the same number of processes;
+with another number the data order differs from an uninterrupted run, and a warning says so).
+
+Files in ``OUT``: ``config.json`` (the resolved configs), ``latest.pt`` (written atomically
+every ``checkpoint_every`` steps and at the end) and ``metrics.jsonl`` (one JSON object per line:
+``{"kind": "train", "step", "lr", losses, "steps_per_s"}`` every ``log_every`` steps and
+``{"kind": "eval", "step", "views": {V: accuracy}}`` after each evaluation, ADD-S / ADD(-S) AUC
+and shares below 2 cm in percent, the median ADD in metres or null when most objects were
+missed). Only rank 0 writes.
+
+Distributed: under ``torchrun`` every process trains on its own share of the batches
+(``num_replicas``/``rank`` of the sampler) with a ``DistributedDataParallel`` model; the
+batch size is per process.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import math
+import os
+import random
+import tempfile
+import time
+import warnings
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+
+from mv6d.data import format as fmt
+from mv6d.data.augment import AugmentConfig
+from mv6d.data.dataset import LoaderConfig, MultiViewDataset, collate_multiview
+from mv6d.data.models import DEFAULT_MODELS_DIR, ObjectModel, load_object_models
+from mv6d.data.views import ViewCountBatchSampler, training_view_lists
+from mv6d.inference import InferenceConfig, run_inference, trace_to_results
+from mv6d.metrics import AccuracyReport, ObjectResult, summarize
+from mv6d.model.config import MODEL_PRESETS, ModelConfig, model_config, model_config_from_dict
+from mv6d.model.network import MV6DNet
+from mv6d.train import distributed as dist_utils
+from mv6d.train.checkpoint import (
+    config_differences,
+    load_checkpoint,
+    restore_training_state,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+    to_plain,
+    unwrap_model,
+)
+from mv6d.train.loss import LOSS_KEYS, LossConfig, loss_dict
+from mv6d.train.schedule import cyclic_lr_scheduler
+
+__all__ = [
+    "TrainConfig",
+    "RESUME_MAY_CHANGE",
+    "CHECKPOINT_NAME",
+    "METRICS_NAME",
+    "CONFIG_NAME",
+    "ModelInfo",
+    "model_info",
+    "dataset_num_cameras",
+    "dataset_view_counts",
+    "resolve_config",
+    "evaluate",
+    "train",
+]
+
+CHECKPOINT_NAME = "latest.pt"
+METRICS_NAME = "metrics.jsonl"
+CONFIG_NAME = "config.json"
+
+RIG_VIEW_COUNTS: dict[str, str] = {"fixcam": "all", "wigglecam": "all", "movingcam": "every"}
+"""How a rig's view counts follow from its number of cameras V: ``"all"`` trains on V views only
+(FixCam, WiggleCam), ``"every"`` on every count 1..V (MovingCam, paper Sec. IV-C)."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run depends on; saved (resolved) in ``config.json`` and checkpoints."""
+
+    data: Path = Path("data/mv-ycb-fixcam")
+    """Dataset root (``split.json``, ``dataset_info.json``, ``train/``, ``test/``)."""
+    out: Path = Path("runs/fixcam")
+    """Run folder for ``config.json``, ``latest.pt`` and ``metrics.jsonl``."""
+    model: str = "cpu"
+    """Network preset (``MODEL_PRESETS``): ``"paper"`` or ``"cpu"``."""
+    steps: int = 10000
+    """Optimiser steps of the whole run."""
+    base_lr: float = 1e-5
+    """Lowest learning rate of the triangular2 cycles (PVN3D: 1e-5)."""
+    max_lr: float = 1e-3
+    """Peak learning rate of the first cycle (PVN3D: 1e-3); halved every cycle."""
+    cycle_steps: int | None = None
+    """Steps of one full learning-rate cycle (up and down); None: ``steps // 3`` (three cycles,
+    as PVN3D's half cycle of a sixth of the run). A resumed run keeps its stored value."""
+    base_batch_size: int = 2
+    """Samples per batch of the largest view count, per process; smaller view counts get
+    proportionally more (``default_batch_sizes``)."""
+    view_counts: tuple[int, ...] | None = None
+    """View counts to train on; None: from the rig in ``dataset_info.json`` (FixCam, WiggleCam:
+    all cameras; MovingCam: every count 1..cameras)."""
+    points_per_view: int | None = None
+    """Points drawn per view by the loader; None: the model preset's ``points_per_view``."""
+    augment: bool = True
+    """RGB augmentation of the training images (paper Sec. IV-B); geometry is never changed."""
+    models_dir: Path | None = None
+    """Object models (keypoints, metric points); None: ``DATA/models`` where it exists, else the
+    project's ``assets/models``."""
+    loss: LossConfig = LossConfig()
+    """Loss weights and focal gamma."""
+    inference: InferenceConfig = InferenceConfig()
+    """Voting and fitting settings of the periodic evaluation."""
+    eval_every: int = 1000
+    """Evaluate every this many steps and at the end; 0: never."""
+    eval_scenes: int = 4
+    """Scenes of ``eval_split`` evaluated (the first ones by id), each with the first view list
+    of every training view count."""
+    eval_split: Literal["test", "train"] = "test"
+    """Split the evaluation scenes come from."""
+    checkpoint_every: int = 1000
+    """Write ``latest.pt`` every this many steps (and always at the end)."""
+    log_every: int = 50
+    """Append the losses to ``metrics.jsonl`` every this many steps."""
+    num_workers: int = 2
+    """Data-loader worker processes per training process (0: load in the main process)."""
+    seed: int = 0
+    """Seed of the initial weights, the batch order and the samples' random draws."""
+    amp: Literal["none", "bf16", "fp16"] = "none"
+    """Mixed precision on CUDA (autocast; fp16 with a gradient scaler); ignored on the CPU."""
+    device: str = "auto"
+    """``"auto"`` (CUDA where available), ``"cpu"``, ``"cuda"`` or ``"cuda:N"``."""
+    progress: bool = True
+    """Show a tqdm progress bar (rank 0)."""
+
+    def __post_init__(self) -> None:
+        if self.model not in MODEL_PRESETS:
+            raise ValueError(f"TrainConfig.model must be one of the presets {sorted(MODEL_PRESETS)}, got {self.model!r}")
+        for name, low in (("steps", 1), ("base_batch_size", 1), ("eval_every", 0), ("eval_scenes", 0),
+                          ("checkpoint_every", 1), ("log_every", 1), ("num_workers", 0), ("seed", 0)):  # fmt: skip
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"TrainConfig.{name} must be an int >= {low}, got {value!r}")
+        for name in ("base_lr", "max_lr"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+                raise ValueError(f"TrainConfig.{name} must be a finite number > 0, got {value!r}")
+        if self.max_lr < self.base_lr:
+            raise ValueError(f"TrainConfig.max_lr must be >= base_lr, got {self.max_lr} < {self.base_lr}")
+        if self.cycle_steps is not None and (
+            isinstance(self.cycle_steps, bool) or not isinstance(self.cycle_steps, int) or self.cycle_steps < 2
+        ):
+            raise ValueError(f"TrainConfig.cycle_steps must be an int >= 2 or None, got {self.cycle_steps!r}")
+        if self.view_counts is not None and (
+            not self.view_counts or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in self.view_counts)
+        ):
+            raise ValueError(f"TrainConfig.view_counts must be a non-empty tuple of ints >= 1 or None, got {self.view_counts!r}")
+        if self.points_per_view is not None and (
+            isinstance(self.points_per_view, bool) or not isinstance(self.points_per_view, int) or self.points_per_view < 1
+        ):
+            raise ValueError(f"TrainConfig.points_per_view must be an int >= 1 or None, got {self.points_per_view!r}")
+        if self.eval_split not in ("test", "train"):
+            raise ValueError(f"TrainConfig.eval_split must be 'test' or 'train', got {self.eval_split!r}")
+        if self.amp not in ("none", "bf16", "fp16"):
+            raise ValueError(f"TrainConfig.amp must be 'none', 'bf16' or 'fp16', got {self.amp!r}")
+        if not isinstance(self.loss, LossConfig) or not isinstance(self.inference, InferenceConfig):
+            raise ValueError("TrainConfig.loss must be a LossConfig and TrainConfig.inference an InferenceConfig")
+
+
+RESUME_MAY_CHANGE: tuple[str, ...] = (
+    "data", "out", "models_dir", "steps", "eval_every", "eval_scenes", "eval_split", "checkpoint_every", "log_every",
+    "num_workers", "device", "progress", "inference",
+)  # fmt: skip
+"""TrainConfig fields a resumed run may change; any other difference is refused (it would not
+continue the same run)."""
+
+
+# -- dataset facts ------------------------------------------------------------------------------
+
+
+def dataset_num_cameras(root: Path) -> int:
+    """Number of cameras of the dataset's scenes (read from its first scene's scene_camera.json)."""
+    root = Path(root)
+    split = fmt.load_split_json(root)
+    ids = split["train"] or split["test"]
+    if not ids:
+        raise ValueError(f"dataset {root} has no scenes in its split.json")
+    return len(fmt.load_scene_camera(fmt.scene_dir(root, ids[0])))
+
+
+def dataset_view_counts(root: Path) -> tuple[int, ...]:
+    """Training view counts of a dataset from the rig named in its ``dataset_info.json``.
+
+    FixCam and WiggleCam train on all their cameras at once, MovingCam on every count from 1 to
+    its number of cameras (paper Sec. IV-C).
+
+    Raises:
+        ValueError: no ``dataset_info.json``, or a rig this function does not know.
+    """
+    root = Path(root)
+    info_path = root / "dataset_info.json"
+    if not info_path.is_file():
+        raise ValueError(f"{info_path} is missing: cannot tell the rig; give TrainConfig.view_counts explicitly")
+    rig = fmt.load_json(info_path).get("rig")
+    if rig not in RIG_VIEW_COUNTS:
+        raise ValueError(
+            f"{info_path} names rig {rig!r}, expected one of {sorted(RIG_VIEW_COUNTS)}; give TrainConfig.view_counts explicitly"
+        )
+    cameras = dataset_num_cameras(root)
+    return (cameras,) if RIG_VIEW_COUNTS[rig] == "all" else tuple(range(1, cameras + 1))
+
+
+def resolve_config(cfg: TrainConfig) -> TrainConfig:
+    """``cfg`` with ``view_counts``, ``points_per_view``, ``cycle_steps`` and ``models_dir`` filled in.
+
+    Raises:
+        ValueError: the data folder or its split.json is missing, or the rig is unknown.
+    """
+    data = Path(cfg.data)
+    if not data.is_dir():
+        raise ValueError(f"data folder {data} does not exist")
+    if not (data / "split.json").is_file():
+        raise ValueError(f"data folder {data} has no split.json: is it an MV-YCB dataset root?")
+    models_dir = cfg.models_dir
+    if models_dir is None:
+        models_dir = data / "models" if (data / "models" / "models_info.json").is_file() else DEFAULT_MODELS_DIR
+    return dataclasses.replace(
+        cfg,
+        view_counts=tuple(sorted(cfg.view_counts)) if cfg.view_counts is not None else dataset_view_counts(data),
+        points_per_view=cfg.points_per_view or model_config(cfg.model).points_per_view,
+        cycle_steps=cfg.cycle_steps if cfg.cycle_steps is not None else max(2, cfg.steps // 3),
+        models_dir=Path(models_dir),
+    )
+
+
+# -- evaluation ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """Per-object tables the evaluation needs, by obj_id (object frame, metres)."""
+
+    keypoints: dict[int, np.ndarray]
+    """``(9, 3)`` keypoints, centre last."""
+    radius_m: dict[int, float]
+    """Half the model diameter."""
+    points: dict[int, np.ndarray]
+    """``(M, 3)`` metric points for ADD / ADD-S."""
+    names: dict[int, str]
+    symmetric: dict[int, bool]
+
+
+def model_info(models: Sequence[ObjectModel]) -> ModelInfo:
+    """The evaluation tables of a list of object models."""
+    return ModelInfo(
+        keypoints={m.obj_id: m.keypoints for m in models},
+        radius_m={m.obj_id: m.diameter_m / 2 for m in models},
+        points={m.obj_id: m.points for m in models},
+        names={m.obj_id: m.name for m in models},
+        symmetric={m.obj_id: m.symmetric for m in models},
+    )
+
+
+def evaluate(
+    model: torch.nn.Module,
+    dataset: MultiViewDataset,
+    info: ModelInfo,
+    cfg: InferenceConfig,
+    autocast: contextlib.AbstractContextManager | None = None,
+) -> dict[int, tuple[AccuracyReport, list[ObjectResult]]]:
+    """Pose accuracy of ``model`` on every item of ``dataset``, one report per view count.
+
+    Each item runs through ``mv6d.inference.run_inference``; its VISIBLE objects (at least one
+    point in the sample) are scored with ``trace_to_results`` (a missed object counts as a
+    failure). Items of one view count share a report (``summarize`` needs one result per scene
+    and object, so view counts are not pooled).
+
+    Args:
+        model: the network (eval mode is set and restored by the inference).
+        dataset: evaluation items, e.g. one view list per view count of a few scenes.
+        info: object tables (:func:`model_info`).
+        cfg: voting and fitting settings.
+        autocast: a context (e.g. ``torch.autocast``) to run the inference in; None for none.
+
+    Returns:
+        ``{view count: (report, results)}`` for the counts with at least one visible object.
+    """
+    results: dict[int, list[ObjectResult]] = {}
+    for index in range(len(dataset)):
+        sample = dataset[index]
+        gt = {int(o): sample.T_ref_obj[k].double().numpy() for k, o in enumerate(sample.obj_ids.tolist()) if sample.visible[k]}
+        if not gt:
+            continue
+        with autocast or contextlib.nullcontext():
+            trace = run_inference(model, sample, info.keypoints, info.radius_m, cfg)
+        results.setdefault(sample.num_views, []).extend(
+            trace_to_results(trace, gt, info.points, sample.scene_id, info.names, info.symmetric)
+        )
+    return {v: (summarize(r), r) for v, r in sorted(results.items())}
+
+
+# -- small helpers ------------------------------------------------------------------------------
+
+
+def _write_json_atomic(path: Path, data: Any) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=2)
+            f.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _truncate_metrics(path: Path, step: int) -> None:
+    """Drop the lines logged after ``step`` (by a run that went on past its last checkpoint)."""
+    if not path.is_file():
+        return
+    kept = []
+    for line in path.read_text().splitlines():
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:  # a line cut short by a killed run
+            continue
+        if isinstance(record, dict) and record.get("step", 0) <= step:
+            kept.append(line)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        f.write("".join(line + "\n" for line in kept))
+    os.replace(tmp, path)
+
+
+def _append_jsonl(path: Path, record: Mapping[str, Any]) -> None:
+    with open(path, "a") as f:
+        f.write(json.dumps(to_plain(record)) + "\n")
+
+
+def _seed_everything(seed: int) -> None:
+    torch.manual_seed(seed)
+    np.random.seed(seed % 2**32)
+    random.seed(seed)
+
+
+def _autocast(device: torch.device, amp: str) -> contextlib.AbstractContextManager:
+    if device.type != "cuda" or amp == "none":
+        return contextlib.nullcontext()
+    return torch.autocast(device_type="cuda", dtype=torch.bfloat16 if amp == "bf16" else torch.float16)
+
+
+def _check_resumable(stored: Mapping[str, Any], current: TrainConfig, path: Path) -> None:
+    """Refuse to resume a checkpoint of a different run (fields outside ``RESUME_MAY_CHANGE``)."""
+    now = to_plain(current)
+    differing = [k for k in now if k not in RESUME_MAY_CHANGE and stored.get(k) != now[k]]
+    if differing:
+        detail = "; ".join(f"{k}: stored {stored.get(k)!r}, now {now[k]!r}" for k in differing)
+        raise ValueError(f"cannot resume {path}: the training config differs in {differing} ({detail})")
+
+
+def _epoch_batches(sampler: ViewCountBatchSampler, epoch: int, position: int) -> list[list[int]]:
+    """This rank's batches of ``epoch`` from ``position`` on (a resumed epoch skips the done ones)."""
+    sampler.set_epoch(epoch)
+    return list(sampler)[position:]
+
+
+def _batches(
+    dataset: MultiViewDataset, sampler: ViewCountBatchSampler, start_step: int, cfg: TrainConfig, pin: bool
+) -> Iterator[Any]:
+    """Batches from step ``start_step`` on, epoch after epoch, forever."""
+    steps_per_epoch = len(sampler)
+    epoch, position = divmod(start_step, steps_per_epoch)
+    while True:
+        dataset.set_epoch(epoch)
+        loader = DataLoader(
+            dataset,
+            batch_sampler=_epoch_batches(sampler, epoch, position),
+            collate_fn=collate_multiview,
+            num_workers=cfg.num_workers,
+            pin_memory=pin,
+            # A private generator: making the loader's iterator must not draw from the global
+            # torch stream, or a resumed run would drift from an uninterrupted one.
+            generator=torch.Generator().manual_seed(cfg.seed + epoch),
+        )
+        yield from loader
+        epoch, position = epoch + 1, 0
+
+
+def _finite_or_none(value: float) -> float | None:
+    """JSON has no infinity: a median over mostly missed objects is written as null."""
+    return value if math.isfinite(value) else None
+
+
+def _eval_record(step: int, reports: Mapping[int, tuple[AccuracyReport, list[ObjectResult]]]) -> dict[str, Any]:
+    views = {}
+    for v, (report, results) in reports.items():
+        row = report.all
+        views[str(v)] = {
+            "adds_auc": row.adds_auc,
+            "adds_or_add_auc": row.adds_or_add_auc,
+            "adds_below_2cm_pct": row.adds_below_pct,
+            "adds_or_add_below_2cm_pct": row.adds_or_add_below_pct,
+            "objects": row.count,
+            "median_add_m": _finite_or_none(float(np.median([r.errors.add_m for r in results]))),
+        }
+    return {"kind": "eval", "step": step, "views": views}
+
+
+# -- the loop -----------------------------------------------------------------------------------
+
+
+def train(cfg: TrainConfig, resume: bool = False) -> Path:
+    """Train MV6D as ``cfg`` says, optionally resuming ``cfg.out/latest.pt``; see the module docstring.
+
+    Args:
+        cfg: the run's settings.
+        resume: continue the run in ``cfg.out`` from its checkpoint (which must exist); without
+            it, ``cfg.out`` must not hold a checkpoint yet (nothing is overwritten by mistake).
+
+    Returns:
+        The path of the final checkpoint, ``cfg.out/latest.pt``.
+    """
+    if not isinstance(cfg, TrainConfig):
+        raise ValueError(f"cfg must be a TrainConfig, got {type(cfg).__name__}")
+    dist = dist_utils.init_distributed(cfg.device)
+    try:
+        return _train(cfg, resume, dist)
+    finally:
+        dist_utils.cleanup()
+
+
+def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
+    from tqdm import tqdm
+
+    out = Path(cfg.out)
+    ckpt_path = out / CHECKPOINT_NAME
+    device = dist.device
+    if resume and not ckpt_path.is_file():
+        raise ValueError(f"cannot resume: {ckpt_path} does not exist")
+    if not resume and ckpt_path.exists():
+        raise ValueError(f"{ckpt_path} already exists: pass resume=True to continue that run, or choose another out folder")
+
+    # resolve the configs (a resumed run keeps its learning-rate cycle)
+    ckpt = load_checkpoint(ckpt_path, map_location="cpu") if resume else None
+    if ckpt is not None and cfg.cycle_steps is None and ckpt["train_config"]:
+        cfg = dataclasses.replace(cfg, cycle_steps=ckpt["train_config"]["cycle_steps"])
+    cfg = resolve_config(cfg)
+    model_cfg = model_config(cfg.model)
+    if ckpt is not None:
+        _check_resumable(ckpt["train_config"] or {}, cfg, ckpt_path)
+        differing = config_differences(model_config_from_dict(ckpt["model_config"]), model_cfg)
+        if differing:
+            raise ValueError(f"cannot resume {ckpt_path}: preset {cfg.model!r} now differs from the stored model config in {differing}")
+
+    # data: training items, this rank's share of the batches, evaluation items
+    models = load_object_models(cfg.models_dir)
+    info = model_info(models)
+    num_cameras = dataset_num_cameras(cfg.data)
+    view_lists = training_view_lists(num_cameras, cfg.view_counts)
+    loader_cfg = LoaderConfig(
+        points_per_view=cfg.points_per_view, augment=AugmentConfig() if cfg.augment else None, seed=cfg.seed
+    )
+    train_set = MultiViewDataset(cfg.data, "train", models, view_lists, loader_cfg)
+    sampler = ViewCountBatchSampler(
+        train_set.item_view_counts, base_batch_size=cfg.base_batch_size, seed=cfg.seed,
+        num_replicas=dist.world_size, rank=dist.rank,
+    )  # fmt: skip
+    steps_per_epoch = len(sampler)
+    eval_set = None
+    eval_ids = fmt.load_split_json(cfg.data)[cfg.eval_split][: cfg.eval_scenes]
+    if dist.is_main and cfg.eval_every > 0 and eval_ids:
+        eval_set = MultiViewDataset(
+            cfg.data, cfg.eval_split, models, [lists[0] for lists in view_lists.values()],
+            LoaderConfig(points_per_view=cfg.points_per_view, seed=cfg.seed), scene_ids=eval_ids,
+        )  # fmt: skip
+
+    # model, optimiser, schedule (the same initial weights on every rank)
+    _seed_everything(cfg.seed)
+    model = MV6DNet(model_cfg).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.max_lr)
+    scheduler = cyclic_lr_scheduler(optimizer, cfg.base_lr, cfg.max_lr, cfg.cycle_steps)
+    scaler = torch.amp.GradScaler("cuda", enabled=device.type == "cuda" and cfg.amp == "fp16")
+    autocast = _autocast(device, cfg.amp)
+    # Each rank draws its own dropout / sampling randomness from here on.
+    _seed_everything(cfg.seed + 1 + dist.rank)
+
+    step = 0
+    if ckpt is not None:
+        restore_training_state(ckpt, model, optimizer, scheduler)
+        extra = ckpt["extra"]
+        if scaler.is_enabled() and extra.get("grad_scaler"):
+            scaler.load_state_dict(extra["grad_scaler"])
+        step = int(ckpt["step"])
+        rng = extra.get("rng", [])
+        if extra.get("world_size") == dist.world_size and len(rng) == dist.world_size:
+            set_rng_state(rng[dist.rank])
+        elif dist.is_main:
+            warnings.warn(
+                f"resuming {ckpt_path} with {dist.world_size} processes instead of {extra.get('world_size')}: "
+                "the batches and random draws differ from an uninterrupted run",
+                stacklevel=2,
+            )
+    del ckpt
+    if dist.world_size > 1:
+        model = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+    net = unwrap_model(model)
+
+    # run files: the resolved configs; metrics logged after the checkpoint are dropped
+    if dist.is_main:
+        out.mkdir(parents=True, exist_ok=True)
+        _write_json_atomic(out / CONFIG_NAME, {
+            "train_config": to_plain(cfg), "model_config": model_cfg.to_dict(),
+            "world_size": dist.world_size, "steps_per_epoch": steps_per_epoch, "torch": torch.__version__,
+        })  # fmt: skip
+        _truncate_metrics(out / METRICS_NAME, step)
+
+    def write_checkpoint() -> None:
+        # Every rank's random state, so that every rank resumes its own stream.
+        states = dist_utils.all_gather_object(rng_state())
+        if dist.is_main:
+            extra = {"rng": states, "world_size": dist.world_size, "steps_per_epoch": steps_per_epoch}
+            if scaler.is_enabled():
+                extra["grad_scaler"] = scaler.state_dict()
+            save_checkpoint(
+                ckpt_path, model, optimizer, scheduler, step, step // steps_per_epoch, model_cfg, cfg, extra
+            )
+
+    bar = tqdm(total=cfg.steps, initial=step, desc="train", dynamic_ncols=True, disable=not (dist.is_main and cfg.progress))
+    batches = _batches(train_set, sampler, step, cfg, pin=device.type == "cuda")
+    model.train()
+    tic, tic_step = time.perf_counter(), step
+    while step < cfg.steps:
+        batch = next(batches).to(device, non_blocking=True)
+
+        # forward, backward, update (the loss in float32 even under autocast)
+        with autocast:
+            output = model(batch)
+        losses = loss_dict(output, batch, cfg.loss)
+        optimizer.zero_grad(set_to_none=True)
+        scaler.scale(losses["total"]).backward()
+        scaler.step(optimizer)
+        scaler.update()
+        lr = scheduler.get_last_lr()[0]  # the rate this step used
+        scheduler.step()
+        step += 1
+
+        # logging: losses averaged over the ranks
+        logged = dist_utils.all_reduce_mean({k: losses[k].detach() for k in LOSS_KEYS}, device)
+        if not math.isfinite(logged["total"]):
+            raise FloatingPointError(f"non-finite loss at step {step}: {logged}")
+        bar.update(1)
+        bar.set_postfix(
+            loss=f"{logged['total']:.4f}", seg=f"{logged['seg']:.4f}", centre_mm=f"{logged['centre'] * 1e3:.1f}",
+            kp_mm=f"{logged['keypoints'] * 1e3:.1f}", lr=f"{lr:.2e}", refresh=False,
+        )  # fmt: skip
+        if dist.is_main and (step % cfg.log_every == 0 or step == cfg.steps):
+            rate = (step - tic_step) / max(time.perf_counter() - tic, 1e-9)
+            _append_jsonl(out / METRICS_NAME, {"kind": "train", "step": step, "lr": lr, **logged, "steps_per_s": rate})
+            tic, tic_step = time.perf_counter(), step
+
+        # evaluation on a few scenes (rank 0; it leaves the training random streams untouched)
+        if eval_set is not None and (step % cfg.eval_every == 0 or step == cfg.steps):
+            with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+                reports = evaluate(net, eval_set, info, cfg.inference, autocast)
+            if reports:
+                record = _eval_record(step, reports)
+                _append_jsonl(out / METRICS_NAME, record)
+                summary = ", ".join(
+                    f"{v} views: ADD-S AUC {r['adds_auc']:.1f}, ADD(-S) AUC {r['adds_or_add_auc']:.1f}"
+                    for v, r in record["views"].items()
+                )
+                bar.write(f"step {step}: {summary}")
+
+        # checkpoint
+        if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+            write_checkpoint()
+    bar.close()
+    batches.close()  # ends the loader (and its workers) mid-epoch
+    dist_utils.barrier()  # no rank returns before the checkpoint is on disk
+    return ckpt_path

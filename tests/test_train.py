@@ -1,0 +1,380 @@
+"""Training loop on a tiny synthetic dataset: resolved configs, exact resume, files, overfitting.
+
+The dataset: ray-cast spheres and boxes (``test_dataset``'s scenes) written with ``save_scene``,
+plus a BOP models folder of the same shapes, so that the training targets, the inference and the
+metrics all use the shapes' own keypoints and points. Independent references: an uninterrupted
+run for the resumed one, the ground-truth poses for the overfitted network's ADD.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+import tyro
+
+from mv6d.cli.train import train as cli_train
+from mv6d.data import format as fmt
+from mv6d.data.dataset import LoaderConfig, MultiViewDataset
+from mv6d.data.models import load_object_models, save_model_ply
+from mv6d.geometry.se3 import make_transform, rotvec_to_matrix
+from mv6d.inference import InferenceConfig
+from mv6d.model.config import MODEL_PRESETS, ModelConfig, SetAbstractionConfig, model_config, model_config_from_dict
+from mv6d.train.checkpoint import load_checkpoint, load_model
+from mv6d.train.loss import LOSS_KEYS
+from mv6d.train.schedule import cyclic_lr_scheduler, triangular2_lr
+from mv6d.train.trainer import (
+    CHECKPOINT_NAME,
+    CONFIG_NAME,
+    METRICS_NAME,
+    TrainConfig,
+    dataset_view_counts,
+    evaluate,
+    model_info,
+    resolve_config,
+    train,
+)
+from test_dataset import POSES, SHAPES, Box, Sphere, make_record, ring_cameras
+
+TINY_SHAPES = SHAPES[1:4]
+"""The big ball (obj 1), the box (obj 2) and a small ball (obj 5): all seen by every camera."""
+
+
+def tiny_model_config() -> ModelConfig:
+    """A network small enough for hundreds of CPU steps in a test (about 80k parameters)."""
+    return dataclasses.replace(
+        model_config("cpu"),
+        points_per_view=128,
+        image_scale=0.5,
+        sa_levels=(
+            SetAbstractionConfig(1 / 4, (0.04,), (8,), ((16, 16),)),
+            SetAbstractionConfig(1 / 4, (0.1,), (8,), ((32, 32),)),
+        ),
+        fp_mlps=((32,), (32,)),
+        resnet_widths=(8, 16, 16, 16),
+        resnet_dilated=True,  # output stride 8: batch norm sees enough values per channel
+        psp_pool_sizes=(1, 2),
+        psp_branch_width=8,
+        psp_bottleneck_width=16,
+        psp_up_widths=(16,),
+        rgb_feature_width=16,
+        fusion_point_width=32,
+        fusion_global_widths=(32, 64),
+        head_widths=(64,),
+    )
+
+
+def write_models(folder: Path, shapes=TINY_SHAPES) -> None:
+    """A BOP models folder of all 11 obj_ids: the given shapes, small balls for the others."""
+    folder.mkdir(parents=True, exist_ok=True)
+    by_id = {s.obj_id: s for s in shapes}
+    info, keypoints = {}, {}
+    for obj_id in range(1, 12):
+        shape = by_id.get(obj_id, Sphere(obj_id, 0.02))
+        if isinstance(shape, Sphere):
+            mesh = trimesh.creation.icosphere(subdivisions=2, radius=shape.radius_m)
+        else:
+            mesh = trimesh.creation.box(extents=2 * np.asarray(shape.half_m))
+        mesh.visual.vertex_colors = np.tile([128, 128, 128, 255], (len(mesh.vertices), 1)).astype(np.uint8)
+        save_model_ply(folder / f"obj_{obj_id:06d}.ply", mesh)
+        points, _ = trimesh.sample.sample_surface(mesh, 400, seed=obj_id)
+        np.savetxt(folder / f"obj_{obj_id:06d}_points.xyz", points * 1000.0)
+        keypoints[str(obj_id)] = (shape.keypoints() * 1000.0).tolist()
+        info[str(obj_id)] = {"diameter": float(np.ptp(points, axis=0).max() * 1000.0)}
+    fmt.dump_json(folder / "models_info.json", info)
+    fmt.dump_json(folder / "keypoints.json", keypoints)
+
+
+def write_tiny_dataset(
+    root: Path, scene_ids=(0, 1), rig: str = "fixcam", shapes=TINY_SHAPES, poses=POSES[1:4], cameras=None
+) -> Path:
+    """Scenes of ``shapes`` (each scene moves them a little), models, split and rig files.
+
+    ``cameras``: ``(V, 4, 4)`` camera poses of every scene; None: ``ring_cameras(3)``.
+    """
+    root.mkdir(parents=True, exist_ok=True)
+    for sid in scene_ids:
+        moved = np.array(poses, dtype=np.float64)
+        moved[:, 0, 3] += 0.01 * (sid % 3)
+        moved[:, 1, 3] -= 0.01 * (sid % 2)
+        record = make_record(sid, shapes=shapes, poses=moved, T_world_cam=cameras)
+        fmt.save_scene(fmt.scene_dir(root, sid), record)
+    fmt.save_split_json(root)
+    fmt.dump_json(root / "dataset_info.json", {"generator": "test", "rig": rig})
+    write_models(root / "models", shapes)
+    return root
+
+
+# -- shared fixtures ----------------------------------------------------------------------------
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """The tiny networks gain nothing from threads, and OpenMP threads that spin on shared cores
+    make each step many times slower."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture
+def tiny_presets(monkeypatch):
+    """Register the tiny networks as presets the trainer can name."""
+    monkeypatch.setitem(MODEL_PRESETS, "tiny", tiny_model_config())
+    # random centroid sampling draws from the global torch stream in training: an exact resume
+    # must restore it
+    monkeypatch.setitem(MODEL_PRESETS, "tiny-random", dataclasses.replace(tiny_model_config(), points_per_view=64, sampling="random"))
+
+
+@pytest.fixture(scope="module")
+def three_view_data(tmp_path_factory):
+    return write_tiny_dataset(tmp_path_factory.mktemp("fixcam"))
+
+
+def _metrics(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / METRICS_NAME).read_text().splitlines()]
+
+
+# -- learning-rate schedule ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("cycle_steps", [2, 7, 10])
+def test_scheduler_follows_the_triangular2_closed_form(cycle_steps):
+    base, peak = 1e-5, 1e-3
+    opt = torch.optim.Adam([torch.nn.Parameter(torch.zeros(1))], lr=0.5)
+    sched = cyclic_lr_scheduler(opt, base, peak, cycle_steps)
+    for step in range(5 * cycle_steps):
+        assert opt.param_groups[0]["lr"] == pytest.approx(triangular2_lr(step, base, peak, cycle_steps), rel=1e-9, abs=1e-15)
+        opt.step()
+        sched.step()
+    # known points of the closed form: half cycle h
+    h = cycle_steps / 2
+    if h == int(h):
+        h = int(h)
+        assert triangular2_lr(0, base, peak, cycle_steps) == base
+        assert triangular2_lr(h, base, peak, cycle_steps) == pytest.approx(peak)
+        assert triangular2_lr(2 * h, base, peak, cycle_steps) == pytest.approx(base)
+        assert triangular2_lr(3 * h, base, peak, cycle_steps) == pytest.approx(base + (peak - base) / 2)
+        assert triangular2_lr(5 * h, base, peak, cycle_steps) == pytest.approx(base + (peak - base) / 4)
+
+
+def test_triangular2_by_smiths_definition():
+    """Smith (2017): within cycle c the rate rises linearly, peaks (max - base) / 2^(c-1) above base."""
+    base, peak, cycle = 0.1, 1.1, 8
+    for c in range(1, 5):
+        start = (c - 1) * cycle
+        height = (peak - base) / 2 ** (c - 1)
+        for i in range(cycle + 1):
+            expected = base + height * (i / 4 if i <= 4 else (8 - i) / 4)
+            assert triangular2_lr(start + i, base, peak, cycle) == pytest.approx(expected, abs=1e-12)
+
+
+def test_scheduler_state_round_trips_through_torch_save(tmp_path):
+    opt = torch.optim.Adam([torch.nn.Parameter(torch.zeros(1))], lr=0.5)
+    sched = cyclic_lr_scheduler(opt, 1e-4, 1e-2, 6)
+    for _ in range(4):
+        opt.step()
+        sched.step()
+    torch.save(sched.state_dict(), tmp_path / "s.pt")
+    opt2 = torch.optim.Adam([torch.nn.Parameter(torch.zeros(1))], lr=0.5)
+    sched2 = cyclic_lr_scheduler(opt2, 1e-4, 1e-2, 6)
+    sched2.load_state_dict(torch.load(tmp_path / "s.pt", weights_only=True))
+    for _ in range(10):
+        opt.step()
+        sched.step()
+        opt2.step()
+        sched2.step()
+        assert sched2.get_last_lr() == sched.get_last_lr()
+
+
+def test_schedule_errors():
+    with pytest.raises(ValueError, match="cycle_steps must be an int >= 2"):
+        triangular2_lr(0, 1e-5, 1e-3, 1)
+    with pytest.raises(ValueError, match="max_lr must be >= base_lr"):
+        triangular2_lr(0, 1e-3, 1e-5, 10)
+    with pytest.raises(ValueError, match="step must be an int >= 0"):
+        triangular2_lr(-1, 1e-5, 1e-3, 10)
+    with pytest.raises(ValueError, match="base_lr must be a finite number > 0"):
+        cyclic_lr_scheduler(torch.optim.Adam([torch.nn.Parameter(torch.zeros(1))]), 0.0, 1e-3, 10)
+
+
+# -- configuration ------------------------------------------------------------------------------
+
+
+def test_resolve_config_reads_the_rig(three_view_data, tmp_path):
+    cfg = resolve_config(TrainConfig(data=three_view_data, out=tmp_path, model="cpu", steps=30))
+    assert cfg.view_counts == (3,)
+    assert cfg.points_per_view == model_config("cpu").points_per_view
+    assert cfg.cycle_steps == 10 and cfg.models_dir == three_view_data / "models"
+    moving = tmp_path / "moving"
+    shutil.copytree(three_view_data, moving)
+    fmt.dump_json(moving / "dataset_info.json", {"rig": "movingcam"})
+    assert dataset_view_counts(moving) == (1, 2, 3)
+    explicit = resolve_config(TrainConfig(data=moving, view_counts=(2, 1), points_per_view=77, cycle_steps=8))
+    assert explicit.view_counts == (1, 2) and explicit.points_per_view == 77 and explicit.cycle_steps == 8
+    fmt.dump_json(moving / "dataset_info.json", {"rig": "spincam"})
+    with pytest.raises(ValueError, match="names rig 'spincam'.*give TrainConfig.view_counts explicitly"):
+        resolve_config(TrainConfig(data=moving))
+    (moving / "dataset_info.json").unlink()
+    with pytest.raises(ValueError, match="dataset_info.json is missing"):
+        resolve_config(TrainConfig(data=moving))
+    assert resolve_config(TrainConfig(data=moving, view_counts=(3,))).view_counts == (3,)
+
+
+def test_config_errors(tmp_path):
+    with pytest.raises(ValueError, match=r"TrainConfig.model must be one of the presets \['cpu', 'paper'\]"):
+        TrainConfig(model="huge")
+    with pytest.raises(ValueError, match="TrainConfig.steps must be an int >= 1"):
+        TrainConfig(steps=0)
+    with pytest.raises(ValueError, match="TrainConfig.max_lr must be >= base_lr"):
+        TrainConfig(base_lr=1e-2, max_lr=1e-3)
+    with pytest.raises(ValueError, match="TrainConfig.view_counts must be a non-empty tuple"):
+        TrainConfig(view_counts=())
+    with pytest.raises(ValueError, match="TrainConfig.amp must be"):
+        TrainConfig(amp="fp8")
+    with pytest.raises(ValueError, match=r"data folder .*nowhere does not exist"):
+        resolve_config(TrainConfig(data=tmp_path / "nowhere"))
+    with pytest.raises(ValueError, match="has no split.json"):
+        resolve_config(TrainConfig(data=tmp_path))
+
+
+# -- the loop: files, exact resume --------------------------------------------------------------
+
+
+def _resume_config(data: Path, out: Path, **kw) -> TrainConfig:
+    settings = dict(
+        data=data, out=out, model="tiny-random", steps=7, cycle_steps=4, max_lr=1e-2, base_batch_size=2,
+        eval_every=4, eval_scenes=1, eval_split="train", checkpoint_every=100, log_every=1, num_workers=0,
+        progress=False, seed=1,
+    )  # fmt: skip
+    return TrainConfig(**{**settings, **kw})
+
+
+def test_resume_continues_exactly(three_view_data, tmp_path, tiny_presets, monkeypatch):
+    # 2 scenes x 3 rotations = 6 items, batches of 2: 3 steps per epoch, so resuming after
+    # step 4 re-enters epoch 1 at position 1 and then crosses into epoch 2.
+    straight = _resume_config(three_view_data, tmp_path / "straight", num_workers=1)
+    ckpt = train(straight)
+    assert ckpt == straight.out / CHECKPOINT_NAME
+
+    split = _resume_config(three_view_data, tmp_path / "split")
+    train(dataclasses.replace(split, steps=4))
+    assert load_checkpoint(split.out / CHECKPOINT_NAME)["step"] == 4
+    drift = dataclasses.replace(split, out=tmp_path / "drift")
+    shutil.copytree(split.out, drift.out)
+    with open(split.out / METRICS_NAME, "a") as f:  # a line logged after the checkpoint by a run that died
+        f.write(json.dumps({"kind": "train", "step": 5, "total": -1.0}) + "\n")
+    train(split, resume=True)
+
+    a, b = load_checkpoint(straight.out / CHECKPOINT_NAME), load_checkpoint(split.out / CHECKPOINT_NAME)
+    assert a["step"] == b["step"] == 7 and a["epoch"] == b["epoch"] == 2
+    for name, value in a["model"].items():
+        assert torch.equal(value, b["model"][name]), name
+    for sa, sb in zip(a["optimizer"]["state"].values(), b["optimizer"]["state"].values()):
+        assert torch.equal(sa["exp_avg"], sb["exp_avg"]) and torch.equal(sa["exp_avg_sq"], sb["exp_avg_sq"])
+    assert a["scheduler"]["last_epoch"] == b["scheduler"]["last_epoch"] == 7
+    # The logs agree line by line, evaluations included; the stale step-5 line is gone.
+    rows = lambda out: [{k: v for k, v in r.items() if k != "steps_per_s"} for r in _metrics(out)]  # noqa: E731
+    assert rows(straight.out) == rows(split.out)
+    steps = [(r["kind"], r["step"]) for r in rows(split.out)]
+    assert steps == [("train", s) for s in range(1, 5)] + [("eval", 4)] + [("train", s) for s in range(5, 8)] + [("eval", 7)]
+    assert set(rows(split.out)[4]["views"]) == {"3"}  # one report per view count
+
+    # Negative control: resumed without the random states, the run drifts.
+    monkeypatch.setattr("mv6d.train.trainer.set_rng_state", lambda state: None)
+    train(drift, resume=True)
+    c = load_checkpoint(drift.out / CHECKPOINT_NAME)
+    assert not all(torch.equal(v, c["model"][k]) for k, v in a["model"].items())
+
+
+def test_run_files_and_refusals(three_view_data, tmp_path, tiny_presets):
+    cfg = dataclasses.replace(_resume_config(three_view_data, tmp_path / "run"), steps=2, eval_every=0, log_every=5)
+    train(cfg)
+    assert sorted(p.name for p in cfg.out.iterdir()) == [CONFIG_NAME, CHECKPOINT_NAME, METRICS_NAME]
+    config = json.loads((cfg.out / CONFIG_NAME).read_text())
+    assert config["train_config"]["view_counts"] == [3] and config["train_config"]["points_per_view"] == 64
+    assert model_config_from_dict(config["model_config"]) == MODEL_PRESETS["tiny-random"] and config["steps_per_epoch"] == 3
+    rows = _metrics(cfg.out)
+    assert [r["step"] for r in rows] == [2]  # log_every 5, but the last step is always logged
+    assert set(LOSS_KEYS) <= set(rows[0]) and rows[0]["lr"] > 0
+    model, model_cfg = load_model(cfg.out / CHECKPOINT_NAME, expected_cfg=MODEL_PRESETS["tiny-random"])
+    assert not model.training
+
+    with pytest.raises(ValueError, match="already exists: pass resume=True"):
+        train(cfg)
+    with pytest.raises(ValueError, match="cannot resume: .* does not exist"):
+        train(dataclasses.replace(cfg, out=tmp_path / "empty"), resume=True)
+    with pytest.raises(ValueError, match=r"the training config differs in \['max_lr', 'seed'\]"):
+        train(dataclasses.replace(cfg, seed=5, max_lr=2e-2, steps=3), resume=True)
+    # a finished run resumed with the same steps has nothing to do
+    assert train(cfg, resume=True) == cfg.out / CHECKPOINT_NAME
+    assert load_checkpoint(cfg.out / CHECKPOINT_NAME)["step"] == 2
+
+
+def test_cli_checks_its_arguments(three_view_data, tmp_path, tiny_presets, capsys):
+    with pytest.raises(SystemExit, match=r"unknown config 'huge'; choose one of \['cpu', 'paper', 'tiny', 'tiny-random'\]"):
+        cli_train(config="huge", data=three_view_data, out=tmp_path / "a")
+    with pytest.raises(SystemExit, match="data folder .*nowhere does not exist"):
+        cli_train(config="tiny", data=tmp_path / "nowhere", out=tmp_path / "a")
+    with pytest.raises(SystemExit, match="cannot resume, .*latest.pt does not exist"):
+        cli_train(config="tiny", data=three_view_data, out=tmp_path / "a", resume=True)
+    with pytest.raises(SystemExit, match="TrainConfig.steps must be an int >= 1"):
+        cli_train(config="tiny", data=three_view_data, out=tmp_path / "a", steps=0)
+    # tyro parses the signature; one step runs end to end
+    args = ["--config", "tiny-random", "--data", str(three_view_data), "--out", str(tmp_path / "b"), "--steps", "1",
+            "--eval-every", "0", "--num-workers", "0", "--no-progress", "--view-counts", "3"]  # fmt: skip
+    assert tyro.cli(cli_train, args=args) == 0
+    assert f"checkpoint: {tmp_path / 'b' / CHECKPOINT_NAME}" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="already exists; pass --resume"):
+        tyro.cli(cli_train, args=args)
+
+
+# -- overfitting --------------------------------------------------------------------------------
+
+OVERFIT_SHAPES = (Sphere(1, 0.05), Box(2, (0.04, 0.03, 0.025)), Sphere(5, 0.04))
+OVERFIT_POSES = np.stack(
+    [
+        make_transform(np.eye(3), [0.0, 0.0, 0.05]),
+        make_transform(rotvec_to_matrix([0.0, 0.0, 0.5]), [0.12, 0.02, 0.025]),
+        make_transform(rotvec_to_matrix([0.3, 0.2, 0.1]), [-0.10, 0.08, 0.04]),
+    ]
+)
+
+
+def test_overfits_two_scenes(tmp_path, tiny_presets, monkeypatch):
+    """A few hundred steps on two one-view scenes: the loss collapses and ADD < 1 cm on them.
+
+    One camera per scene: with several, the keypoint offsets of a ball depend on which camera is
+    the reference, which a tiny network learns far more slowly.
+    """
+    data = write_tiny_dataset(
+        tmp_path / "data", shapes=OVERFIT_SHAPES, poses=OVERFIT_POSES, cameras=ring_cameras(3, distance_m=0.4)[1:2]
+    )
+    monkeypatch.setitem(MODEL_PRESETS, "tiny-512", dataclasses.replace(tiny_model_config(), points_per_view=512))
+    steps = 400
+    cfg = TrainConfig(
+        data=data, out=tmp_path / "run", model="tiny-512", steps=steps, base_lr=1e-4, max_lr=1e-2, cycle_steps=steps,
+        augment=False, eval_every=0, checkpoint_every=steps, log_every=1, num_workers=0, progress=False,
+    )  # fmt: skip
+    train(cfg)
+    totals = [r["total"] for r in _metrics(cfg.out)]
+    assert len(totals) == steps
+    final = float(np.mean(totals[-10:]))
+    assert final < 0.2 and final < 0.05 * totals[0], (totals[0], final)
+
+    model, _ = load_model(cfg.out / CHECKPOINT_NAME)
+    models = load_object_models(data / "models")
+    scenes = MultiViewDataset(data, "train", models, [(0,)], LoaderConfig(points_per_view=512, seed=7))
+    reports = evaluate(model, scenes, model_info(models), InferenceConfig())
+    (report, results), = reports.values()
+    assert len(results) == 6  # 2 scenes x 3 objects, each estimated
+    add_mm = {(r.scene_id, r.obj_id): round(r.errors.add_m * 1e3, 1) for r in results}
+    assert max(add_mm.values()) < 10.0, add_mm
+    assert report.all.adds_or_add_below_pct == 100.0
