@@ -14,12 +14,14 @@ from mv6d.cli.doctor import doctor
 from mv6d.cli.generate import generate
 from mv6d.cli.keypoints import keypoints
 from mv6d.cli.show_scene import show_scene
+from mv6d.cli.train import train
 
 SUBCOMMANDS: dict[str, Callable[..., object]] = {
     "doctor": doctor,
     "generate": generate,
     "keypoints": keypoints,
     "show-scene": show_scene,
+    "train": train,
 }
 
 

@@ -25,6 +25,8 @@ order, in any worker, and across runs; :meth:`MultiViewDataset.set_epoch` draws 
 
 from __future__ import annotations
 
+import dataclasses
+
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -35,7 +37,7 @@ import torch
 import torch.utils.data
 
 from mv6d.data.augment import AugmentConfig, augment_rgb
-from mv6d.data.format import SceneRecord, load_scene, load_split_json, scene_dir, split_of
+from mv6d.data.format import SceneRecord, load_scene, load_scene_camera, load_split_json, scene_dir, split_of
 from mv6d.data.models import NUM_KEYPOINTS, YCB_OBJECTS, ObjectModel
 from mv6d.geometry.fusion import DepthView, fuse_views
 from mv6d.geometry.se3 import compose, invert_transform, perturb_transform, transform_points
@@ -479,9 +481,16 @@ class MultiViewDataset(torch.utils.data.Dataset):
         if not -len(self.items) <= index < len(self.items):
             raise IndexError(f"index {index} out of range for {len(self.items)} items")
         scene_id, view_list = self.items[index]
-        scene = load_scene(scene_dir(self.root, scene_id), scene_id=scene_id)
+        # Read only this sample's views (and no full masks): a 1-view sample of a 4-view scene
+        # then costs a quarter of the PNG decoding.
+        path = scene_dir(self.root, scene_id)
+        _check_view_list(view_list, len(load_scene_camera(path)), f"scene {scene_id}")
+        cameras = sorted(set(view_list))
+        scene = load_scene(path, scene_id=scene_id, views=cameras, with_full_masks=False)
         seeds = sample_seed_sequence(self.cfg.seed, self.epoch, scene_id, view_list)
-        return build_sample(scene, view_list, self.keypoints, self.cfg, seeds)
+        local = tuple(cameras.index(c) for c in view_list)
+        sample = build_sample(scene, local, self.keypoints, self.cfg, seeds)
+        return dataclasses.replace(sample, view_list=tuple(view_list))
 
 
 def _pad_objects(values: list[torch.Tensor], fill: torch.Tensor) -> torch.Tensor:

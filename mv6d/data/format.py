@@ -30,7 +30,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import cv2
 import numpy as np
@@ -252,8 +252,21 @@ def load_scene_gt_info(scene_path: Path) -> dict[int, list[dict[str, Any]]]:
     return {int(k): v for k, v in load_json(Path(scene_path) / "scene_gt_info.json").items()}
 
 
-def load_scene(scene_path: Path, scene_id: int | None = None) -> SceneRecord:
+def load_scene(
+    scene_path: Path,
+    scene_id: int | None = None,
+    views: Sequence[int] | None = None,
+    with_full_masks: bool = True,
+) -> SceneRecord:
     """Read one scene written by :func:`save_scene` (or any BOP scene with world camera poses).
+
+    Args:
+        scene_path: The scene folder.
+        scene_id: Scene number; default: the folder name.
+        views: Image ids to read, in this order (the record's view k is image ``views[k]``);
+            default: all. Loaders read only the views of their sample.
+        with_full_masks: Read ``mask/`` too. When False (training loaders, which never use them),
+            ``masks_full`` is a copy of ``masks_visib`` and ``visib_fract()`` is meaningless.
 
     Raises:
         FileNotFoundError: a file of the scene is missing (its path is in the message).
@@ -262,7 +275,10 @@ def load_scene(scene_path: Path, scene_id: int | None = None) -> SceneRecord:
     scene_path = Path(scene_path)
     cameras = load_scene_camera(scene_path)
     gts = load_scene_gt(scene_path)
-    ims = sorted(cameras)
+    ims = sorted(cameras) if views is None else [int(v) for v in views]
+    missing = [im for im in ims if im not in cameras]
+    if missing or not ims:
+        raise ValueError(f"{scene_path}: no image(s) {missing or ims} in scene_camera.json (has {sorted(cameras)})")
     first = cameras[ims[0]]
     if "cam_R_w2c" not in first:
         raise ValueError(f"{scene_path}: scene_camera.json has no cam_R_w2c/cam_t_w2c (world camera poses)")
@@ -291,7 +307,12 @@ def load_scene(scene_path: Path, scene_id: int | None = None) -> SceneRecord:
         masks_visib.append(
             [_read_png(scene_path / "mask_visib" / f"{im:06d}_{gt:06d}.png") > 0 for gt in range(len(obj_ids))]
         )
-        masks_full.append([_read_png(scene_path / "mask" / f"{im:06d}_{gt:06d}.png") > 0 for gt in range(len(obj_ids))])
+        if with_full_masks:
+            masks_full.append(
+                [_read_png(scene_path / "mask" / f"{im:06d}_{gt:06d}.png") > 0 for gt in range(len(obj_ids))]
+            )
+        else:
+            masks_full.append(masks_visib[-1])
     if scene_id is None:
         scene_id = int(scene_path.name)
     mask_shape = (len(ims), len(obj_ids), height, width)
