@@ -40,7 +40,8 @@ CFG = tiny_model_config()
 
 @pytest.fixture(scope="module")
 def batch():
-    s = build_sample(make_record(0), (0, 1, 2), KEYPOINTS, LoaderConfig(points_per_view=64), sample_seed_sequence(0, 0, 0, (0, 1, 2)))
+    seeds = sample_seed_sequence(0, 0, 0, (0, 1, 2))
+    s = build_sample(make_record(0), (0, 1, 2), KEYPOINTS, LoaderConfig(points_per_view=64), seeds)
     return collate_multiview([s, s])
 
 
@@ -61,7 +62,8 @@ def _trained(batch, steps: int = 2):
 def test_round_trip_restores_everything(tmp_path, batch):
     model, opt, sched = _trained(batch)
     train_cfg = TrainConfig(data=tmp_path / "data", out=tmp_path / "run", steps=7)
-    path = save_checkpoint(tmp_path / "ck" / "latest.pt", model, opt, sched, 2, 0, CFG, train_cfg, {"rng": [rng_state()], "note": "x"})
+    extra = {"rng": [rng_state()], "note": "x"}
+    path = save_checkpoint(tmp_path / "ck" / "latest.pt", model, opt, sched, 2, 0, CFG, train_cfg, extra)
     assert path.is_file()
     data = load_checkpoint(path)
     for name, value in model.state_dict().items():
@@ -175,7 +177,8 @@ def test_weights_that_do_not_fit_are_refused(tmp_path, batch):
     del data["model"][dropped]
     data["model"]["stray.weight"] = torch.zeros(1)
     torch.save(data, tmp_path / "missing_key.pt")
-    with pytest.raises(CheckpointError, match=rf"missing_key\.pt.*missing keys \['{dropped}'\].*unexpected keys \['stray.weight'\]"):
+    pattern = rf"missing_key\.pt.*missing keys \['{dropped}'\].*unexpected keys \['stray.weight'\]"
+    with pytest.raises(CheckpointError, match=pattern):
         load_model(tmp_path / "missing_key.pt")
 
     data = torch.load(path, weights_only=True)

@@ -117,7 +117,9 @@ def test_background_points_do_not_affect_the_offset_losses():
     bg = batch.labels == 0
     g = torch.Generator().manual_seed(9)
     changed_out = out._replace(
-        centre_offsets=torch.where(bg[..., None], torch.randn(out.centre_offsets.shape, generator=g, dtype=torch.float64), out.centre_offsets),
+        centre_offsets=torch.where(
+            bg[..., None], torch.randn(out.centre_offsets.shape, generator=g, dtype=torch.float64), out.centre_offsets
+        ),
         keypoint_offsets=out.keypoint_offsets.masked_fill(bg[..., None, None], 5.0),
     )
     changed_batch = SimpleNamespace(
@@ -177,7 +179,8 @@ def test_total_is_the_weighted_sum():
     cfg = LossConfig(keypoint_weight=2.0, seg_weight=0.5, centre_weight=3.0, focal_gamma=0.0)
     custom = loss_dict(out, batch, cfg)
     torch.testing.assert_close(custom["total"], 2 * custom["keypoints"] + 0.5 * custom["seg"] + 3 * custom["centre"])
-    torch.testing.assert_close(custom["seg"], F.cross_entropy(out.seg_logits.reshape(-1, NUM_CLASSES), batch.labels.reshape(-1)))
+    ce = F.cross_entropy(out.seg_logits.reshape(-1, NUM_CLASSES), batch.labels.reshape(-1))
+    torch.testing.assert_close(custom["seg"], ce)
 
 
 def test_losses_do_not_depend_on_the_batch_size():
@@ -190,7 +193,8 @@ def test_losses_do_not_depend_on_the_batch_size():
 
 
 def test_perfect_predictions_on_a_real_sample_give_zero_loss():
-    sample = build_sample(make_record(0), (0, 1, 2), KEYPOINTS, LoaderConfig(points_per_view=300), sample_seed_sequence(0, 0, 0, (0, 1, 2)))
+    seeds = sample_seed_sequence(0, 0, 0, (0, 1, 2))
+    sample = build_sample(make_record(0), (0, 1, 2), KEYPOINTS, LoaderConfig(points_per_view=300), seeds)
     batch = collate_multiview([sample, sample])
     assert (batch.labels > 0).sum() > 20
     logits = F.one_hot(batch.labels, NUM_CLASSES).float() * 50.0

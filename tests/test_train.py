@@ -26,6 +26,7 @@ from mv6d.data.models import load_object_models, save_model_ply
 from mv6d.geometry.se3 import make_transform, rotvec_to_matrix
 from mv6d.inference import InferenceConfig
 from mv6d.model.config import MODEL_PRESETS, ModelConfig, SetAbstractionConfig, model_config, model_config_from_dict
+from mv6d.model.network import MV6DNet
 from mv6d.train.checkpoint import load_checkpoint, load_model
 from mv6d.train.loss import LOSS_KEYS
 from mv6d.train.schedule import cyclic_lr_scheduler, triangular2_lr
@@ -130,7 +131,8 @@ def tiny_presets(monkeypatch):
     monkeypatch.setitem(MODEL_PRESETS, "tiny", tiny_model_config())
     # random centroid sampling draws from the global torch stream in training: an exact resume
     # must restore it
-    monkeypatch.setitem(MODEL_PRESETS, "tiny-random", dataclasses.replace(tiny_model_config(), points_per_view=64, sampling="random"))
+    random_sampling = dataclasses.replace(tiny_model_config(), points_per_view=64, sampling="random")
+    monkeypatch.setitem(MODEL_PRESETS, "tiny-random", random_sampling)
 
 
 @pytest.fixture(scope="module")
@@ -151,7 +153,8 @@ def test_scheduler_follows_the_triangular2_closed_form(cycle_steps):
     opt = torch.optim.Adam([torch.nn.Parameter(torch.zeros(1))], lr=0.5)
     sched = cyclic_lr_scheduler(opt, base, peak, cycle_steps)
     for step in range(5 * cycle_steps):
-        assert opt.param_groups[0]["lr"] == pytest.approx(triangular2_lr(step, base, peak, cycle_steps), rel=1e-9, abs=1e-15)
+        expected = triangular2_lr(step, base, peak, cycle_steps)
+        assert opt.param_groups[0]["lr"] == pytest.approx(expected, rel=1e-9, abs=1e-15)
         opt.step()
         sched.step()
     # known points of the closed form: half cycle h
@@ -239,6 +242,8 @@ def test_config_errors(tmp_path):
         TrainConfig(view_counts=())
     with pytest.raises(ValueError, match="TrainConfig.amp must be"):
         TrainConfig(amp="fp8")
+    with pytest.raises(ValueError, match="TrainConfig.camera_poses must be 'true' or 'nominal'"):
+        TrainConfig(camera_poses="noisy")
     with pytest.raises(ValueError, match=r"data folder .*nowhere does not exist"):
         resolve_config(TrainConfig(data=tmp_path / "nowhere"))
     with pytest.raises(ValueError, match="has no split.json"):
@@ -284,7 +289,8 @@ def test_resume_continues_exactly(three_view_data, tmp_path, tiny_presets, monke
     rows = lambda out: [{k: v for k, v in r.items() if k != "steps_per_s"} for r in _metrics(out)]  # noqa: E731
     assert rows(straight.out) == rows(split.out)
     steps = [(r["kind"], r["step"]) for r in rows(split.out)]
-    assert steps == [("train", s) for s in range(1, 5)] + [("eval", 4)] + [("train", s) for s in range(5, 8)] + [("eval", 7)]
+    expected = [("train", s) for s in range(1, 5)] + [("eval", 4)] + [("train", s) for s in range(5, 8)] + [("eval", 7)]
+    assert steps == expected
     assert set(rows(split.out)[4]["views"]) == {"3"}  # one report per view count
 
     # Negative control: resumed without the random states, the run drifts.
@@ -300,7 +306,8 @@ def test_run_files_and_refusals(three_view_data, tmp_path, tiny_presets):
     assert sorted(p.name for p in cfg.out.iterdir()) == [CONFIG_NAME, CHECKPOINT_NAME, METRICS_NAME]
     config = json.loads((cfg.out / CONFIG_NAME).read_text())
     assert config["train_config"]["view_counts"] == [3] and config["train_config"]["points_per_view"] == 64
-    assert model_config_from_dict(config["model_config"]) == MODEL_PRESETS["tiny-random"] and config["steps_per_epoch"] == 3
+    assert model_config_from_dict(config["model_config"]) == MODEL_PRESETS["tiny-random"]
+    assert config["steps_per_epoch"] == 3
     rows = _metrics(cfg.out)
     assert [r["step"] for r in rows] == [2]  # log_every 5, but the last step is always logged
     assert set(LOSS_KEYS) <= set(rows[0]) and rows[0]["lr"] > 0
@@ -313,13 +320,18 @@ def test_run_files_and_refusals(three_view_data, tmp_path, tiny_presets):
         train(dataclasses.replace(cfg, out=tmp_path / "empty"), resume=True)
     with pytest.raises(ValueError, match=r"the training config differs in \['max_lr', 'seed'\]"):
         train(dataclasses.replace(cfg, seed=5, max_lr=2e-2, steps=3), resume=True)
+    # a checkpoint written before a config field existed resumes as if it held the default
+    data = torch.load(cfg.out / CHECKPOINT_NAME, weights_only=True)
+    del data["train_config"]["camera_poses"]
+    torch.save(data, cfg.out / CHECKPOINT_NAME)
     # a finished run resumed with the same steps has nothing to do
     assert train(cfg, resume=True) == cfg.out / CHECKPOINT_NAME
     assert load_checkpoint(cfg.out / CHECKPOINT_NAME)["step"] == 2
 
 
 def test_cli_checks_its_arguments(three_view_data, tmp_path, tiny_presets, capsys):
-    with pytest.raises(SystemExit, match=r"unknown config 'huge'; choose one of \['cpu', 'paper', 'tiny', 'tiny-random'\]"):
+    presets = r"\['cpu', 'paper', 'tiny', 'tiny-random'\]"
+    with pytest.raises(SystemExit, match=rf"unknown config 'huge'; choose one of {presets}"):
         cli_train(config="huge", data=three_view_data, out=tmp_path / "a")
     with pytest.raises(SystemExit, match="data folder .*nowhere does not exist"):
         cli_train(config="tiny", data=tmp_path / "nowhere", out=tmp_path / "a")
@@ -334,6 +346,14 @@ def test_cli_checks_its_arguments(three_view_data, tmp_path, tiny_presets, capsy
     assert f"checkpoint: {tmp_path / 'b' / CHECKPOINT_NAME}" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="already exists; pass --resume"):
         tyro.cli(cli_train, args=args)
+
+
+def test_evaluate_needs_one_view_list_per_scene_and_view_count(three_view_data):
+    models = load_object_models(three_view_data / "models")
+    lists = [(0, 1, 2), (1, 2, 0)]
+    rotations = MultiViewDataset(three_view_data, "train", models, lists, LoaderConfig(points_per_view=64))
+    with pytest.raises(ValueError, match=r"scene 0 with two view lists of 3 views \(\(0, 1, 2\) and \(1, 2, 0\)\)"):
+        evaluate(MV6DNet(tiny_model_config()), rotations, model_info(models), InferenceConfig())
 
 
 # -- overfitting --------------------------------------------------------------------------------
@@ -367,7 +387,7 @@ def test_overfits_two_scenes(tmp_path, tiny_presets, monkeypatch):
     totals = [r["total"] for r in _metrics(cfg.out)]
     assert len(totals) == steps
     final = float(np.mean(totals[-10:]))
-    assert final < 0.2 and final < 0.05 * totals[0], (totals[0], final)
+    assert final < 0.2 and final < 0.02 * totals[0], (totals[0], final)
 
     model, _ = load_model(cfg.out / CHECKPOINT_NAME)
     models = load_object_models(data / "models")

@@ -20,6 +20,7 @@ def train(
     view_counts: tuple[int, ...] | None = None,
     points_per_view: int | None = None,
     augment: bool = True,
+    camera_poses: Literal["true", "nominal"] = "true",
     models: Path | None = None,
     eval_every: int = 1000,
     eval_scenes: int = 4,
@@ -35,6 +36,7 @@ def train(
     metrics.jsonl (losses, and ADD-S / ADD(-S) AUC on a few test scenes every --eval-every steps).
 
     Several GPUs: ``torchrun --nproc_per_node G -m mv6d train ...`` (the batch size is per process).
+    On a small shared CPU, ``OMP_NUM_THREADS=1`` with ``--num-workers 1`` tends to be fastest.
 
     Args:
         config: Network preset: "paper" (the paper's sizes, for GPUs) or "cpu" (small).
@@ -50,6 +52,8 @@ def train(
             WiggleCam: all cameras; MovingCam: 1 up to all).
         points_per_view: Points drawn per view; default: the preset's.
         augment: RGB augmentation of the training images.
+        camera_poses: Camera poses given to the network: the true ones, or the scenes' nominal
+            ones (WiggleCam: the poses a user believes in).
         models: Object models folder; default: DATA/models, else the project's assets/models.
         eval_every: Evaluate every this many steps (0: never).
         eval_scenes: Test scenes used by each evaluation.
@@ -77,13 +81,15 @@ def train(
     if resume and not checkpoint.is_file():
         raise SystemExit(f"mv6d train: cannot resume, {checkpoint} does not exist")
     if not resume and checkpoint.exists():
-        raise SystemExit(f"mv6d train: {checkpoint} already exists; pass --resume to continue that run or choose another --out")
+        raise SystemExit(
+            f"mv6d train: {checkpoint} already exists; pass --resume to continue that run or choose another --out"
+        )
     try:
         cfg = TrainConfig(
             data=Path(data), out=Path(out), model=config, steps=steps, base_lr=base_lr, max_lr=max_lr,
             cycle_steps=cycle_steps, base_batch_size=batch_size, view_counts=view_counts,
-            points_per_view=points_per_view, augment=augment, models_dir=models, eval_every=eval_every,
-            eval_scenes=eval_scenes, checkpoint_every=checkpoint_every, log_every=log_every,
+            points_per_view=points_per_view, augment=augment, camera_poses=camera_poses, models_dir=models,
+            eval_every=eval_every, eval_scenes=eval_scenes, checkpoint_every=checkpoint_every, log_every=log_every,
             num_workers=num_workers, seed=seed, amp=amp, device=device, progress=progress,
         )  # fmt: skip
         resolve_config(cfg)  # data layout and rig

@@ -288,7 +288,9 @@ def load_model(
             raise ValueError(f"expected_cfg must be a ModelConfig or None, got {type(expected_cfg).__name__}")
         differing = config_differences(cfg, expected_cfg)
         if differing:
-            detail = "; ".join(f"{n}: stored {getattr(cfg, n)!r}, expected {getattr(expected_cfg, n)!r}" for n in differing)
+            detail = "; ".join(
+                f"{n}: stored {getattr(cfg, n)!r}, expected {getattr(expected_cfg, n)!r}" for n in differing
+            )
             raise ValueError(f"checkpoint {path} holds a model config that differs in {differing} ({detail})")
     model = MV6DNet(cfg)
     state = data["model"]

@@ -15,7 +15,8 @@ with another number the data order differs from an uninterrupted run, and a warn
 
 Files in ``OUT``: ``config.json`` (the resolved configs), ``latest.pt`` (written atomically
 every ``checkpoint_every`` steps and at the end) and ``metrics.jsonl`` (one JSON object per line:
-``{"kind": "train", "step", "lr", losses, "steps_per_s"}`` every ``log_every`` steps and
+``{"kind": "train", "step", "lr", losses, "steps_per_s"}`` every ``log_every`` steps (losses
+averaged over the ranks, offsets in metres; the rate leaves out evaluations and checkpoints) and
 ``{"kind": "eval", "step", "views": {V: accuracy}}`` after each evaluation, ADD-S / ADD(-S) AUC
 and shares below 2 cm in percent, the median ADD in metres or null when most objects were
 missed). Only rank 0 writes.
@@ -121,6 +122,9 @@ class TrainConfig:
     """Points drawn per view by the loader; None: the model preset's ``points_per_view``."""
     augment: bool = True
     """RGB augmentation of the training images (paper Sec. IV-B); geometry is never changed."""
+    camera_poses: Literal["true", "nominal"] = "true"
+    """Camera poses given to the network (training and evaluation): the true ones, or the
+    nominal ones of the scenes (WiggleCam; ``LoaderConfig.camera_poses``)."""
     models_dir: Path | None = None
     """Object models (keypoints, metric points); None: ``DATA/models`` where it exists, else the
     project's ``assets/models``."""
@@ -152,7 +156,9 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if self.model not in MODEL_PRESETS:
-            raise ValueError(f"TrainConfig.model must be one of the presets {sorted(MODEL_PRESETS)}, got {self.model!r}")
+            raise ValueError(
+                f"TrainConfig.model must be one of the presets {sorted(MODEL_PRESETS)}, got {self.model!r}"
+            )
         for name, low in (("steps", 1), ("base_batch_size", 1), ("eval_every", 0), ("eval_scenes", 0),
                           ("checkpoint_every", 1), ("log_every", 1), ("num_workers", 0), ("seed", 0)):  # fmt: skip
             value = getattr(self, name)
@@ -160,7 +166,9 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be an int >= {low}, got {value!r}")
         for name in ("base_lr", "max_lr"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+                math.isfinite(value) and value > 0
+            ):
                 raise ValueError(f"TrainConfig.{name} must be a finite number > 0, got {value!r}")
         if self.max_lr < self.base_lr:
             raise ValueError(f"TrainConfig.max_lr must be >= base_lr, got {self.max_lr} < {self.base_lr}")
@@ -169,15 +177,19 @@ class TrainConfig:
         ):
             raise ValueError(f"TrainConfig.cycle_steps must be an int >= 2 or None, got {self.cycle_steps!r}")
         if self.view_counts is not None and (
-            not self.view_counts or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in self.view_counts)
+            not self.view_counts
+            or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in self.view_counts)
         ):
-            raise ValueError(f"TrainConfig.view_counts must be a non-empty tuple of ints >= 1 or None, got {self.view_counts!r}")
-        if self.points_per_view is not None and (
-            isinstance(self.points_per_view, bool) or not isinstance(self.points_per_view, int) or self.points_per_view < 1
-        ):
+            raise ValueError(
+                f"TrainConfig.view_counts must be a non-empty tuple of ints >= 1 or None, got {self.view_counts!r}"
+            )
+        ppv = self.points_per_view
+        if ppv is not None and (isinstance(ppv, bool) or not isinstance(ppv, int) or ppv < 1):
             raise ValueError(f"TrainConfig.points_per_view must be an int >= 1 or None, got {self.points_per_view!r}")
         if self.eval_split not in ("test", "train"):
             raise ValueError(f"TrainConfig.eval_split must be 'test' or 'train', got {self.eval_split!r}")
+        if self.camera_poses not in ("true", "nominal"):
+            raise ValueError(f"TrainConfig.camera_poses must be 'true' or 'nominal', got {self.camera_poses!r}")
         if self.amp not in ("none", "bf16", "fp16"):
             raise ValueError(f"TrainConfig.amp must be 'none', 'bf16' or 'fp16', got {self.amp!r}")
         if not isinstance(self.loss, LossConfig) or not isinstance(self.inference, InferenceConfig):
@@ -221,7 +233,8 @@ def dataset_view_counts(root: Path) -> tuple[int, ...]:
     rig = fmt.load_json(info_path).get("rig")
     if rig not in RIG_VIEW_COUNTS:
         raise ValueError(
-            f"{info_path} names rig {rig!r}, expected one of {sorted(RIG_VIEW_COUNTS)}; give TrainConfig.view_counts explicitly"
+            f"{info_path} names rig {rig!r}, expected one of {sorted(RIG_VIEW_COUNTS)}; "
+            "give TrainConfig.view_counts explicitly"
         )
     cameras = dataset_num_cameras(root)
     return (cameras,) if RIG_VIEW_COUNTS[rig] == "all" else tuple(range(1, cameras + 1))
@@ -294,7 +307,8 @@ def evaluate(
 
     Args:
         model: the network (eval mode is set and restored by the inference).
-        dataset: evaluation items, e.g. one view list per view count of a few scenes.
+        dataset: evaluation items: at most one view list per scene and view count (e.g. the
+            first list of every count), since a report holds one result per scene and object.
         info: object tables (:func:`model_info`).
         cfg: voting and fitting settings.
         autocast: a context (e.g. ``torch.autocast``) to run the inference in; None for none.
@@ -302,10 +316,23 @@ def evaluate(
     Returns:
         ``{view count: (report, results)}`` for the counts with at least one visible object.
     """
+    seen: dict[tuple[int, int], tuple[int, ...]] = {}
+    for scene_id, view_list in dataset.items:
+        key = (len(view_list), scene_id)
+        if key in seen:
+            raise ValueError(
+                f"dataset holds scene {scene_id} with two view lists of {len(view_list)} views "
+                f"({seen[key]} and {view_list}); evaluate one view list per scene and view count"
+            )
+        seen[key] = view_list
     results: dict[int, list[ObjectResult]] = {}
     for index in range(len(dataset)):
         sample = dataset[index]
-        gt = {int(o): sample.T_ref_obj[k].double().numpy() for k, o in enumerate(sample.obj_ids.tolist()) if sample.visible[k]}
+        gt = {
+            int(o): sample.T_ref_obj[k].double().numpy()
+            for k, o in enumerate(sample.obj_ids.tolist())
+            if sample.visible[k]
+        }
         if not gt:
             continue
         with autocast or contextlib.nullcontext():
@@ -367,11 +394,16 @@ def _autocast(device: torch.device, amp: str) -> contextlib.AbstractContextManag
 
 
 def _check_resumable(stored: Mapping[str, Any], current: TrainConfig, path: Path) -> None:
-    """Refuse to resume a checkpoint of a different run (fields outside ``RESUME_MAY_CHANGE``)."""
+    """Refuse to resume a checkpoint of a different run (fields outside ``RESUME_MAY_CHANGE``).
+
+    A field the stored config lacks (written before the field existed) counts as its default.
+    """
     now = to_plain(current)
-    differing = [k for k in now if k not in RESUME_MAY_CHANGE and stored.get(k) != now[k]]
+    defaults = {f.name: to_plain(f.default) for f in dataclasses.fields(TrainConfig)}
+    was = {k: stored.get(k, defaults[k]) for k in now}
+    differing = [k for k in now if k not in RESUME_MAY_CHANGE and was[k] != now[k]]
     if differing:
-        detail = "; ".join(f"{k}: stored {stored.get(k)!r}, now {now[k]!r}" for k in differing)
+        detail = "; ".join(f"{k}: stored {was[k]!r}, now {now[k]!r}" for k in differing)
         raise ValueError(f"cannot resume {path}: the training config differs in {differing} ({detail})")
 
 
@@ -382,7 +414,7 @@ def _epoch_batches(sampler: ViewCountBatchSampler, epoch: int, position: int) ->
 
 
 def _batches(
-    dataset: MultiViewDataset, sampler: ViewCountBatchSampler, start_step: int, cfg: TrainConfig, pin: bool
+    dataset: MultiViewDataset, sampler: ViewCountBatchSampler, start_step: int, cfg: TrainConfig
 ) -> Iterator[Any]:
     """Batches from step ``start_step`` on, epoch after epoch, forever."""
     steps_per_epoch = len(sampler)
@@ -394,7 +426,6 @@ def _batches(
             batch_sampler=_epoch_batches(sampler, epoch, position),
             collate_fn=collate_multiview,
             num_workers=cfg.num_workers,
-            pin_memory=pin,
             # A private generator: making the loader's iterator must not draw from the global
             # torch stream, or a resumed run would drift from an uninterrupted one.
             generator=torch.Generator().manual_seed(cfg.seed + epoch),
@@ -455,7 +486,9 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
     if resume and not ckpt_path.is_file():
         raise ValueError(f"cannot resume: {ckpt_path} does not exist")
     if not resume and ckpt_path.exists():
-        raise ValueError(f"{ckpt_path} already exists: pass resume=True to continue that run, or choose another out folder")
+        raise ValueError(
+            f"{ckpt_path} already exists: pass resume=True to continue that run, or choose another out folder"
+        )
 
     # resolve the configs (a resumed run keeps its learning-rate cycle)
     ckpt = load_checkpoint(ckpt_path, map_location="cpu") if resume else None
@@ -467,7 +500,10 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
         _check_resumable(ckpt["train_config"] or {}, cfg, ckpt_path)
         differing = config_differences(model_config_from_dict(ckpt["model_config"]), model_cfg)
         if differing:
-            raise ValueError(f"cannot resume {ckpt_path}: preset {cfg.model!r} now differs from the stored model config in {differing}")
+            raise ValueError(
+                f"cannot resume {ckpt_path}: preset {cfg.model!r} now differs from the stored model "
+                f"config in {differing}"
+            )
 
     # data: training items, this rank's share of the batches, evaluation items
     models = load_object_models(cfg.models_dir)
@@ -475,8 +511,9 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
     num_cameras = dataset_num_cameras(cfg.data)
     view_lists = training_view_lists(num_cameras, cfg.view_counts)
     loader_cfg = LoaderConfig(
-        points_per_view=cfg.points_per_view, augment=AugmentConfig() if cfg.augment else None, seed=cfg.seed
-    )
+        points_per_view=cfg.points_per_view, camera_poses=cfg.camera_poses,
+        augment=AugmentConfig() if cfg.augment else None, seed=cfg.seed,
+    )  # fmt: skip
     train_set = MultiViewDataset(cfg.data, "train", models, view_lists, loader_cfg)
     sampler = ViewCountBatchSampler(
         train_set.item_view_counts, base_batch_size=cfg.base_batch_size, seed=cfg.seed,
@@ -488,8 +525,10 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
     if dist.is_main and cfg.eval_every > 0 and eval_ids:
         eval_set = MultiViewDataset(
             cfg.data, cfg.eval_split, models, [lists[0] for lists in view_lists.values()],
-            LoaderConfig(points_per_view=cfg.points_per_view, seed=cfg.seed), scene_ids=eval_ids,
+            dataclasses.replace(loader_cfg, augment=None), scene_ids=eval_ids,
         )  # fmt: skip
+    elif dist.is_main and cfg.eval_every > 0:
+        warnings.warn(f"{cfg.data} has no {cfg.eval_split} scenes: the run will not be evaluated", stacklevel=2)
 
     # model, optimiser, schedule (the same initial weights on every rank)
     _seed_everything(cfg.seed)
@@ -517,9 +556,17 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
                 "the batches and random draws differ from an uninterrupted run",
                 stacklevel=2,
             )
+        if extra.get("steps_per_epoch") != steps_per_epoch and dist.is_main:
+            warnings.warn(
+                f"resuming {ckpt_path}: an epoch now has {steps_per_epoch} steps instead of "
+                f"{extra.get('steps_per_epoch')} (other data or process count), so the data order differs",
+                stacklevel=2,
+            )
     del ckpt
     if dist.world_size > 1:
-        model = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+        model = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
     net = unwrap_model(model)
 
     # run files: the resolved configs; metrics logged after the checkpoint are dropped
@@ -542,12 +589,13 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
                 ckpt_path, model, optimizer, scheduler, step, step // steps_per_epoch, model_cfg, cfg, extra
             )
 
-    bar = tqdm(total=cfg.steps, initial=step, desc="train", dynamic_ncols=True, disable=not (dist.is_main and cfg.progress))
-    batches = _batches(train_set, sampler, step, cfg, pin=device.type == "cuda")
+    show = dist.is_main and cfg.progress
+    bar = tqdm(total=cfg.steps, initial=step, desc="train", dynamic_ncols=True, disable=not show)
+    batches = _batches(train_set, sampler, step, cfg)
     model.train()
     tic, tic_step = time.perf_counter(), step
     while step < cfg.steps:
-        batch = next(batches).to(device, non_blocking=True)
+        batch = next(batches).to(device)
 
         # forward, backward, update (the loss in float32 even under autocast)
         with autocast:
@@ -576,6 +624,7 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
             tic, tic_step = time.perf_counter(), step
 
         # evaluation on a few scenes (rank 0; it leaves the training random streams untouched)
+        paused = time.perf_counter()
         if eval_set is not None and (step % cfg.eval_every == 0 or step == cfg.steps):
             with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
                 reports = evaluate(net, eval_set, info, cfg.inference, autocast)
@@ -591,6 +640,7 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
         # checkpoint
         if step % cfg.checkpoint_every == 0 or step == cfg.steps:
             write_checkpoint()
+        tic += time.perf_counter() - paused  # steps_per_s counts training time only
     bar.close()
     batches.close()  # ends the loader (and its workers) mid-epoch
     dist_utils.barrier()  # no rank returns before the checkpoint is on disk
