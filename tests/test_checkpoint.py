@@ -33,7 +33,6 @@ from mv6d.train.trainer import TrainConfig
 from test_dataset import KEYPOINTS, make_record
 from test_train import tiny_model_config
 
-from test_train import _one_thread  # noqa: F401  (autouse fixture: one torch thread)
 
 CFG = tiny_model_config()
 

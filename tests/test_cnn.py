@@ -16,14 +16,6 @@ from mv6d.model.resnet import ResNet, load_torchvision_resnet34_weights
 TORCHVISION_PARAMS_WITHOUT_FC = {18: 11_689_512 - 513_000, 34: 21_797_672 - 513_000}
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny tensors gain nothing from threads, and on a shared machine waiting threads stall."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
 
 def _torchvision_resnet34_state_dict(seed: int = 0, with_counters: bool = True) -> dict[str, torch.Tensor]:
     """A random state dict with torchvision's resnet34 key names and shapes, written out by hand."""

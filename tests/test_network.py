@@ -29,14 +29,6 @@ from mv6d.model.densefusion import (
 H, W = 64, 96
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny tensors gain nothing from threads, and on a shared machine waiting threads stall."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
 
 TINY = ModelConfig(
     points_per_view=40,

@@ -115,15 +115,6 @@ def write_tiny_dataset(
 # -- shared fixtures ----------------------------------------------------------------------------
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """The tiny networks gain nothing from threads, and OpenMP threads that spin on shared cores
-    make each step many times slower."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
 
 @pytest.fixture
 def tiny_presets(monkeypatch):
