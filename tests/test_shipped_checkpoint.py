@@ -1,0 +1,36 @@
+"""The checkpoint shipped in assets/ loads safely, matches the cpu preset and runs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+
+from mv6d.model.config import model_config
+from mv6d.train.checkpoint import load_checkpoint, load_model
+
+CHECKPOINTS = Path(__file__).resolve().parents[1] / "assets" / "checkpoints"
+
+
+def test_shipped_checkpoint_loads_and_runs():
+    path = CHECKPOINTS / "mv6d_cpu_movingcam.pt"
+    model, cfg = load_model(path, expected_cfg=model_config("cpu"))
+    data = load_checkpoint(path)  # weights_only=True inside
+    summary = json.loads((CHECKPOINTS / "mv6d_cpu_movingcam.eval.json").read_text())
+    assert data["step"] == summary["step"]
+    # A forward pass on a small random 2-view input gives finite outputs of the right shapes.
+    g = torch.Generator().manual_seed(0)
+    B, V, N, H, W = 1, 2, 256, 48, 64
+    batch = type("Batch", (), {})()
+    batch.points = torch.randn(B, N, 3, generator=g) * 0.1 + torch.tensor([0.0, 0.0, 0.7])
+    batch.rgb_points = torch.rand(B, N, 3, generator=g)
+    batch.normals = torch.nn.functional.normalize(torch.randn(B, N, 3, generator=g), dim=-1)
+    batch.view_index = torch.randint(0, V, (B, N), generator=g)
+    batch.pixel_uv = torch.stack([torch.randint(0, W, (B, N), generator=g), torch.randint(0, H, (B, N), generator=g)], -1)
+    batch.images = torch.rand(B, V, 3, H, W, generator=g)
+    with torch.no_grad():
+        out = model(batch)
+    assert out.seg_logits.shape == (B, N, cfg.num_classes)
+    assert out.keypoint_offsets.shape == (B, N, cfg.num_keypoints, 3)
+    assert all(torch.isfinite(t).all() for t in out)
