@@ -10,7 +10,6 @@ import pytest
 import trimesh
 from scipy.spatial import ConvexHull
 
-from mv6d.data.models import load_object_models
 from mv6d.data.synth.physics import (
     BowlConfig,
     PhysicsConfig,
@@ -22,10 +21,6 @@ from mv6d.data.synth.physics import (
 )
 from mv6d.data.synth.rigs import scene_rng
 
-
-@pytest.fixture(scope="module")
-def models():
-    return load_object_models()
 
 
 @pytest.fixture(scope="module")

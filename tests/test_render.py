@@ -10,7 +10,6 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
-from mv6d.data.models import load_object_models
 from mv6d.data.synth.environment import EnvironmentConfig, fractal_noise, sample_environment
 from mv6d.data.synth.physics import BowlConfig, drop_objects, make_bowl_mesh
 from mv6d.data.synth.render import SceneRenderer, add_depth_noise, panorama_background
@@ -18,16 +17,6 @@ from mv6d.data.synth.rigs import RIGS, sample_cameras, scene_rng
 from mv6d.geometry.camera import MVYCB_INTRINSICS as K
 
 
-@pytest.fixture(scope="module")
-def models():
-    return load_object_models()
-
-
-@pytest.fixture(scope="module")
-def renderer():
-    r = SceneRenderer()
-    yield r
-    r.close()
 
 
 @pytest.fixture(scope="module")

@@ -6,8 +6,6 @@ import numpy as np
 import pytest
 
 from mv6d.data.format import SceneRecord
-from mv6d.data.models import load_object_models
-from mv6d.data.synth.render import SceneRenderer
 from mv6d.data.format import mask_bboxes
 from mv6d.data.synth.scene import SceneSample, synthesize_scene
 from mv6d.geometry.camera import MVYCB_INTRINSICS
@@ -16,16 +14,6 @@ _ARRAYS = ("obj_ids", "T_world_obj", "T_world_cam_true", "T_world_cam_nominal", 
            "masks_visib", "masks_full", "visib_fract", "bbox_obj", "bbox_visib")
 
 
-@pytest.fixture(scope="module")
-def models():
-    return load_object_models()
-
-
-@pytest.fixture(scope="module")
-def renderer():
-    r = SceneRenderer()
-    yield r
-    r.close()
 
 
 @pytest.fixture(scope="module")
