@@ -442,6 +442,7 @@ def run_inference(
     object_radius_m: Mapping[int, float],
     cfg: InferenceConfig,
     T_world_ref: np.ndarray | None = None,
+    image_maps: torch.Tensor | None = None,
 ) -> Trace:
     """Run the network on one sample and estimate every pose (:func:`poses_from_predictions`).
 
@@ -453,6 +454,8 @@ def run_inference(
             (1, N, 3)`` and ``keypoint_offsets (1, N, 8, 3)`` (``mv6d.model.network``).
         batch: a ``MultiViewBatch`` of one sample, or a ``MultiViewSample``.
         model_keypoints, object_radius_m, cfg, T_world_ref: as in :func:`poses_from_predictions`.
+        image_maps: ``(1, V, C, H', W')`` cached ``model.image_features(batch.images)`` (see
+            ``MV6DNet.forward``); None computes them.
 
     Returns:
         The :class:`Trace`; ``timings_ms["network"]`` is the forward pass, ``"total"`` the
@@ -474,7 +477,7 @@ def run_inference(
     try:
         with torch.no_grad():
             start = now()
-            out = model(batch)
+            out = model(batch) if image_maps is None else model(batch, image_maps=image_maps.to(device))
             network_ms = now() - start
     finally:
         model.train(was_training)

@@ -261,6 +261,21 @@ def test_view_order_does_not_matter() -> None:
         torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-5)
 
 
+def test_cached_per_view_image_maps_give_the_same_outputs() -> None:
+    """Maps computed one view at a time and passed in equal a full forward (eval mode)."""
+    torch.manual_seed(0)
+    net = MV6DNet(TINY).eval()
+    batch = _batch(1, 3, 30, seed=5)
+    with torch.no_grad():
+        per_view = [net.image_features(batch.images[:, v : v + 1]) for v in range(3)]
+        maps = torch.cat(per_view, dim=1)
+        a, b = net(batch), net(batch, image_maps=maps)
+    for x, y in zip(a, b):
+        torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="image_maps must have shape"):
+        net(batch, image_maps=maps[:, :2])
+
+
 def test_outputs_invariant_to_translating_the_cloud() -> None:
     torch.manual_seed(0)
     net = MV6DNet(TINY).double().eval()

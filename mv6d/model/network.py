@@ -149,19 +149,32 @@ class MV6DNet(nn.Module):
         maps = self.cnn(x)
         return maps.reshape(B, V, *maps.shape[1:])
 
-    def forward(self, batch: Any) -> NetOutput:
+    def forward(self, batch: Any, image_maps: torch.Tensor | None = None) -> NetOutput:
         """
         Args:
             batch: a ``MultiViewBatch`` (or any object with its fields): ``points (B, N, 3)``
                 metres in the reference frame, ``rgb_points (B, N, 3)`` 0..1, ``normals (B, N, 3)``,
                 ``view_index (B, N)`` int, ``pixel_uv (B, N, 2)`` int (full resolution),
                 ``images (B, V, 3, H, W)`` 0..1.
+            image_maps: ``(B, V, rgb_feature_width, H', W')`` the output of
+                :meth:`image_features` for ``batch.images``, when the caller kept it: a view's
+                maps depend on its image alone (not on the camera poses nor on the other views),
+                so an interactive caller re-running on other poses or view subsets skips the CNN.
 
         Returns:
             :class:`NetOutput`.
         """
         points, rgb, normals, view_index, pixel_uv, images = _check_batch(batch)
-        maps = self.image_features(images)
+        if image_maps is None:
+            maps = self.image_features(images)
+        else:
+            expected = (*images.shape[:2], self.cfg.rgb_feature_width)
+            if image_maps.ndim != 5 or tuple(image_maps.shape[:3]) != expected:
+                raise ValueError(
+                    f"image_maps must have shape (B, V, C, H', W') = {expected} + (H', W'), "
+                    f"got {tuple(image_maps.shape)}"
+                )
+            maps = image_maps
         rgb_features = gather_pixel_features(maps, view_index, pixel_uv, tuple(images.shape[-2:]))
         point_features = torch.cat([rgb, normals], dim=-1).transpose(1, 2)
         geometry_features = self.pointnet(points, point_features)
