@@ -9,9 +9,11 @@ PY := $(VENV)/bin/python
 TORCH_SPEC ?= torch==2.13.0
 # Debian packages: libusb for open3d, EGL/OSMesa for pyrender's offscreen rendering.
 APT_PACKAGES := libusb-1.0-0 libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri libosmesa6
+# Debian's Chromium for the workbench's browser tests (playwright drives it; it never downloads one).
+TEST_APT_PACKAGES := chromium fonts-liberation
 PYTEST_ARGS ?= -n 2
 
-.PHONY: setup system-deps test demo bench clean
+.PHONY: setup system-deps test-deps test demo bench clean
 setup: system-deps $(VENV)/.installed
 
 system-deps:
@@ -26,7 +28,10 @@ $(VENV)/.installed: pyproject.toml Makefile
 	$(PY) -m pip install -q "PyOpenGL==3.1.10"
 	@touch $@
 
-test: setup
+test-deps:
+	@bash scripts/system_deps.sh $(TEST_APT_PACKAGES)
+
+test: setup test-deps
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 demo: setup

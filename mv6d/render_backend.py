@@ -6,9 +6,11 @@ OSMesa is the fallback. Call :func:`configure_offscreen` before ``import pyrende
 
 from __future__ import annotations
 
+import ctypes
 import os
 import subprocess
 import sys
+import threading
 
 _PROBE = (
     "import numpy, pyrender; s = pyrender.Scene(); "
@@ -51,3 +53,24 @@ def configure_offscreen() -> str:
         )
     os.environ["PYOPENGL_PLATFORM"] = backend
     return backend
+
+
+GL_LOCK = threading.RLock()
+"""Held around every offscreen render of the process: the OpenGL contexts are process-wide and
+shared, so two threads must not render at once."""
+
+
+def release_gl_context() -> None:
+    """Make no OpenGL context current in this thread (call after a render, with GL_LOCK held).
+
+    EGL binds a context to one thread at a time, and pyrender makes its context current before
+    each render without releasing it afterwards, so a later render from another thread (a GUI
+    callback, a worker) would fail with EGL_BAD_ACCESS. OSMesa has no such binding.
+    """
+    if os.environ.get("PYOPENGL_PLATFORM") != "egl":
+        return
+    from OpenGL import EGL
+
+    if ctypes.cast(EGL.eglGetCurrentContext(), ctypes.c_void_p).value is None:
+        return
+    EGL.eglMakeCurrent(EGL.eglGetCurrentDisplay(), EGL.EGL_NO_SURFACE, EGL.EGL_NO_SURFACE, EGL.EGL_NO_CONTEXT)

@@ -340,3 +340,15 @@ def test_msaa_only_changes_edges(models, renderer, scene):
     # The renderer that made ``views`` still antialiases (the switch is per call).
     np.testing.assert_array_equal(renderer.render(models, T_world_obj, T_world_cam[:1], env).rgb[0], views.rgb[0])
     fast.close()
+
+
+def test_renders_from_another_thread_after_the_main_one(models, renderer, scene):
+    """EGL binds a context to one thread: a render releases it, so a GUI/worker thread can render next."""
+    import concurrent.futures
+
+    T_world_obj, T_world_cam, env, views, _ = scene
+    renderer.render(models[:2], T_world_obj[:2], T_world_cam[:1], env)  # main thread first
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
+        other = pool.submit(renderer.render, models, T_world_obj, T_world_cam[:1], env).result(timeout=60)
+    np.testing.assert_array_equal(other.masks_visib[0], views.masks_visib[0])
+    np.testing.assert_allclose(other.depth_m[0], views.depth_m[0], atol=1e-6)

@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 import trimesh
 
-from mv6d.render_backend import configure_offscreen
+from mv6d.render_backend import GL_LOCK, configure_offscreen, release_gl_context
 
 configure_offscreen()
 
@@ -145,11 +145,15 @@ def _offscreen(width: int, height: int) -> pyrender.OffscreenRenderer:
     display when it deletes a context, which breaks every other context of the process.
     """
     key = (width, height)
-    if key not in _SHARED_CONTEXTS:
-        if not _SHARED_CONTEXTS:
-            atexit.register(_delete_shared_contexts)
-        _SHARED_CONTEXTS[key] = pyrender.OffscreenRenderer(width, height)
-    return _SHARED_CONTEXTS[key]
+    with GL_LOCK:
+        if key not in _SHARED_CONTEXTS:
+            if not _SHARED_CONTEXTS:
+                atexit.register(_delete_shared_contexts)
+            try:
+                _SHARED_CONTEXTS[key] = pyrender.OffscreenRenderer(width, height)
+            finally:
+                release_gl_context()
+        return _SHARED_CONTEXTS[key]
 
 
 def _delete_shared_contexts() -> None:
@@ -280,6 +284,21 @@ class SceneRenderer:
         Returns:
             ``RenderedViews`` with V images of the renderer's intrinsics.
         """
+        # Any thread may render, one at a time; the context is released for the next one.
+        with GL_LOCK:
+            try:
+                return self._render(models, T_world_obj, T_world_cam, environment, bowl)
+            finally:
+                release_gl_context()
+
+    def _render(
+        self,
+        models: Sequence[Any],
+        T_world_obj: np.ndarray,
+        T_world_cam: np.ndarray,
+        environment: Environment | None,
+        bowl: BowlConfig | None,
+    ) -> RenderedViews:
         if self._renderer is None:
             raise ValueError("this SceneRenderer was closed")
         K = len(models)
