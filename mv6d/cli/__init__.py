@@ -11,6 +11,7 @@ from typing import Callable
 import tyro
 
 from mv6d.cli.doctor import doctor
+from mv6d.cli.eval import eval_checkpoint
 from mv6d.cli.generate import generate
 from mv6d.cli.keypoints import keypoints
 from mv6d.cli.show_scene import show_scene
@@ -18,6 +19,7 @@ from mv6d.cli.train import train
 
 SUBCOMMANDS: dict[str, Callable[..., object]] = {
     "doctor": doctor,
+    "eval": eval_checkpoint,
     "generate": generate,
     "keypoints": keypoints,
     "show-scene": show_scene,

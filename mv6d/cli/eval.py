@@ -1,0 +1,121 @@
+"""``mv6d eval``: the paper's evaluation (Tables I-III) of a checkpoint: MV6D and its baselines."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+
+def _int_list(text: str, what: str) -> list[int]:
+    try:
+        values = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise SystemExit(f"mv6d eval: --{what} must be a comma-separated list of integers, got {text!r}") from None
+    if not values or len(set(values)) != len(values) or min(values) < 1:
+        raise SystemExit(f"mv6d eval: --{what} must list distinct integers >= 1, got {text!r}")
+    return values
+
+
+def eval_checkpoint(
+    checkpoint: Path,
+    data: Path,
+    split: Literal["train", "test", "all"] = "test",
+    views: str = "3",
+    method: str = "mv6d",
+    cameras: Literal["true", "nominal"] = "true",
+    scenes: str | None = None,
+    json: Path | None = None,
+    bop_csv: Path | None = None,
+    plots: Path | None = None,
+    models: Path | None = None,
+    points_per_view: int | None = None,
+    device: str = "cpu",
+    threads: int | None = None,
+    progress: bool = True,
+) -> int:
+    """Evaluate a checkpoint with MV6D and the PVN3D / CosyPose baselines on the same scenes, and
+    print the paper's tables (per class, ALL pooled, MEAN of classes).
+
+    The view list of --views V is cameras 0..V-1, camera 0 the reference frame; every method is
+    scored on the objects visible in at least one listed view (a missed one is a failure).
+
+    Args:
+        checkpoint: Checkpoint file (``latest.pt`` of a run or a shipped one).
+        data: Dataset root (``mv6d generate``).
+        split: Scenes of split.json: test, train or all (both).
+        views: View counts, comma separated, e.g. 3 or 1,2,3,4 (Table III layout).
+        method: Methods, comma separated: mv6d, pvn3d, cosypose.
+        cameras: Camera poses given to every method: true, or the scenes' nominal ones (WiggleCam).
+        scenes: Keep the split's scenes among these ids: "A:B" (B exclusive), "N" or a comma list.
+        json: Write every number, pose and distance here (the eval JSON document).
+        bop_csv: Write the estimates in the BOP results format; with several runs, one file per
+            run named ``STEM_METHOD-Vviews.csv`` beside it.
+        plots: Folder for the accuracy-threshold curves (ADD-S and ADD(-S), 0..10 cm).
+        models: Object models folder; default: DATA/models, else the project's assets/models.
+        points_per_view: Points drawn per view; default: the checkpoint's.
+        device: cpu, cuda or cuda:N.
+        threads: torch CPU threads (default: torch's choice).
+        progress: Show a progress bar over the scenes.
+
+    Returns:
+        0 when every scene was evaluated, 1 when some were unreadable (listed; counted as failures).
+    """
+    from mv6d.eval.methods import METHODS
+
+    methods = [m.strip() for m in method.split(",") if m.strip()]
+    unknown = [m for m in methods if m not in METHODS]
+    if not methods or unknown or len(set(methods)) != len(methods):
+        raise SystemExit(f"mv6d eval: --method must list distinct methods of {', '.join(METHODS)}, got {method!r}")
+    counts = _int_list(views, "views")
+    if not Path(checkpoint).is_file():
+        raise SystemExit(f"mv6d eval: checkpoint {checkpoint} does not exist")
+    if not (Path(data) / "split.json").is_file():
+        raise SystemExit(f"mv6d eval: {data} is not a dataset root (no split.json)")
+
+    import torch
+
+    from mv6d.data.dataset import LoaderConfig
+    from mv6d.data.models import load_object_models
+    from mv6d.eval.bop_csv import bop_estimates_of_run, write_bop_csv
+    from mv6d.eval.plots import plot_accuracy_curves
+    from mv6d.eval.report import format_document
+    from mv6d.eval.runner import evaluate_scenes, select_scene_ids, write_json
+    from mv6d.inference import InferenceConfig
+    from mv6d.train.checkpoint import load_checkpoint, load_model
+    from mv6d.train.trainer import model_info
+
+    if threads is not None:
+        torch.set_num_threads(threads)
+    try:
+        ids = select_scene_ids(Path(data), split, scenes)
+    except ValueError as exc:
+        raise SystemExit(f"mv6d eval: {exc}") from None
+    model, cfg = load_model(checkpoint, map_location=device)
+    stored = load_checkpoint(checkpoint)
+    trained = (stored.get("train_config") or {}).get("view_counts")
+    step = stored.get("step")
+    del stored
+    models_dir = models if models is not None else (Path(data) / "models" if (Path(data) / "models").is_dir() else None)
+    info = model_info(load_object_models(models_dir))
+    loader_cfg = LoaderConfig(points_per_view=points_per_view or cfg.points_per_view, camera_poses=cameras)
+    single = f"single-view model: {Path(checkpoint).name} (step {step}, trained on view counts {trained})"
+    doc = evaluate_scenes(
+        model, Path(data), ids, methods, counts, info, loader_cfg, InferenceConfig(),
+        checkpoint=str(checkpoint), split=split, notes={"pvn3d": single, "cosypose": single}, progress=progress,
+    )  # fmt: skip
+    print(format_document(doc))
+    if json is not None:
+        print(f"wrote {write_json(json, doc)}")
+    if bop_csv is not None:
+        runs = doc["runs"]
+        for run in runs:
+            path = Path(bop_csv)
+            if len(runs) > 1:
+                path = path.with_name(f"{path.stem}_{run['method']}-{run['views']}views{path.suffix or '.csv'}")
+            print(f"wrote {write_bop_csv(path, bop_estimates_of_run(run))}")
+    if plots is not None:
+        title = f"{Path(data).name}, {len(ids)} scenes, {cameras} camera poses"
+        for path in plot_accuracy_curves(doc["runs"], Path(plots), title):
+            print(f"wrote {path}")
+    unreadable = {f["scene_id"] for run in doc["runs"] for f in run["failures"] if f["error"].startswith("unreadable")}
+    return 1 if unreadable else 0

@@ -1,0 +1,141 @@
+"""Markdown tables of an eval JSON document (``mv6d.eval.runner``), in the paper's layouts.
+
+- :func:`summary_table`: Tables I/II: one column per run (method, view count), the four metrics
+  as rows, pooled over all objects ("ALL", as the papers report) and as the mean of the per-class
+  numbers ("MEAN of classes"), under those names.
+- :func:`class_table`: Table III: one row per class, then ALL and MEAN of classes; ADD-S AUC and
+  ADD(-S) AUC per run side by side.
+- :func:`format_document`: both, every run's full table (``AccuracyReport.to_markdown``) and the
+  failures, as ``mv6d eval`` prints them.
+
+Every number is read from the runs' ``report`` entries, which ``runner`` computed from the
+per-object distances of the same document.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from mv6d.metrics import ALL_LABEL, MEAN_LABEL, AccuracyReport, AccuracyRow
+
+__all__ = ["class_table", "format_document", "report_from_dict", "run_label", "scene_id_summary", "summary_table"]
+
+_METRICS: tuple[tuple[str, str], ...] = (
+    ("adds_auc", "ADD-S AUC"),
+    ("adds_or_add_auc", "ADD(-S) AUC"),
+    ("adds_below_pct", "ADD-S < {cm} cm"),
+    ("adds_or_add_below_pct", "ADD(-S) < {cm} cm"),
+)
+
+
+def report_from_dict(data: Mapping[str, Any]) -> AccuracyReport:
+    """Rebuild an ``AccuracyReport`` from its ``to_dict()`` form."""
+    try:
+        return AccuracyReport(
+            classes=tuple(AccuracyRow(**row) for row in data["classes"]),
+            all=AccuracyRow(**data["all"]),
+            mean_of_classes=AccuracyRow(**data["mean_of_classes"]),
+            max_threshold_m=float(data["max_threshold_m"]),
+            threshold_m=float(data["threshold_m"]),
+        )
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"data must be an AccuracyReport.to_dict() mapping, got keys {sorted(data)}: {exc}") from None
+
+
+def run_label(run: Mapping[str, Any]) -> str:
+    """``"mv6d, 3 views"``; ``"pvn3d, 1 view (of 3)"`` for the reference-view-only method."""
+    views = int(run["views"])
+    if run["method"] == "pvn3d" and views > 1:
+        return f"pvn3d, 1 view (of {views})"
+    return f"{run['method']}, {views} view{'s' if views != 1 else ''}"
+
+
+def _reports(runs: Sequence[Mapping[str, Any]]) -> list[AccuracyReport | None]:
+    if not runs:
+        raise ValueError("runs must hold at least one run, got none")
+    return [None if r["report"] is None else report_from_dict(r["report"]) for r in runs]
+
+
+def summary_table(runs: Sequence[Mapping[str, Any]]) -> str:
+    """Tables I/II layout: metrics (ALL, then MEAN of classes) as rows, runs as columns."""
+    reports = _reports(runs)
+    cm = next((f"{r.threshold_m * 100:g}" for r in reports if r is not None), "2")
+    lines = [
+        "| Metric | " + " | ".join(run_label(r) for r in runs) + " |",
+        "|:--|" + "--:|" * len(runs),
+    ]
+    for pooled, label in ((True, ALL_LABEL), (False, MEAN_LABEL)):
+        for key, name in _METRICS:
+            cells = [
+                "n/a" if rep is None else f"{getattr(rep.all if pooled else rep.mean_of_classes, key):.1f}"
+                for rep in reports
+            ]
+            lines.append(f"| {name.format(cm=cm)} ({label}) | " + " | ".join(cells) + " |")
+    counts = ["0" if rep is None else str(rep.all.count) for rep in reports]
+    lines.append("| objects | " + " | ".join(counts) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def class_table(runs: Sequence[Mapping[str, Any]]) -> str:
+    """Table III layout: classes, ALL and MEAN of classes as rows; ADD-S / ADD(-S) AUC per run."""
+    reports = _reports(runs)
+    labels: dict[int, str] = {}
+    for rep in reports:
+        for row in rep.classes if rep is not None else ():
+            labels.setdefault(int(row.obj_id), row.label)
+    header = "| Class | " + " | ".join(f"{run_label(r)}: ADD-S | ADD(-S)" for r in runs) + " |"
+    lines = [header, "|:--|" + "--:|--:|" * len(runs)]
+
+    def cells(row: AccuracyRow | None) -> str:
+        return "– | –" if row is None else f"{row.adds_auc:.1f} | {row.adds_or_add_auc:.1f}"
+
+    for obj_id in sorted(labels):
+        by_run = [
+            None if rep is None else next((row for row in rep.classes if row.obj_id == obj_id), None)
+            for rep in reports
+        ]
+        lines.append(f"| {labels[obj_id]} | " + " | ".join(cells(row) for row in by_run) + " |")
+    for label, pick in ((ALL_LABEL, "all"), (MEAN_LABEL, "mean_of_classes")):
+        row_cells = [cells(None if rep is None else getattr(rep, pick)) for rep in reports]
+        lines.append(f"| **{label}** | " + " | ".join(row_cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def format_document(doc: Mapping[str, Any], full_tables: bool = True) -> str:
+    """The Markdown that ``mv6d eval`` prints for an eval JSON document."""
+    runs = doc["runs"]
+    ids = doc["scene_ids"]
+    parts = [
+        f"## {doc['data']} ({doc['split']} split, {len(ids)} scenes, {doc['cameras']} camera poses given)\n",
+        f"Checkpoint: `{doc['checkpoint']}`. Scene ids: {scene_id_summary(ids)}.\n",
+        "Methods:\n" + "".join(f"- {run_label(r)}: {r['notes']}\n" for r in runs),
+        "ALL = pooled over all objects (as the papers report); MEAN of classes = unweighted mean of "
+        "the per-class numbers. AUC over 0..10 cm; a missed object counts as a failure.\n",
+        summary_table(runs),
+        "Per class (AUC):\n",
+        class_table(runs),
+    ]
+    if full_tables:
+        for run, rep in zip(runs, _reports(runs)):
+            parts.append(f"### {run_label(run)}\n")
+            parts.append("no objects\n" if rep is None else rep.to_markdown())
+    failures = [(run_label(r), f) for r in runs for f in r["failures"]]
+    if failures:
+        parts.append("Failures (their objects count as not found):\n")
+        parts.append("".join(f"- {label}: scene {f['scene_id']}: {f['error']}\n" for label, f in failures))
+    return "\n".join(parts)
+
+
+def scene_id_summary(ids: Sequence[int]) -> str:
+    """Scene ids in short form: ``"0-19"``, ``"9, 19, ..., 599 (step 10)"``, or listed."""
+    ids = sorted(int(i) for i in ids)
+    if not ids:
+        return "none"
+    steps = {b - a for a, b in zip(ids, ids[1:])}
+    if len(ids) >= 3 and len(steps) == 1:
+        step = steps.pop()
+        if step == 1:
+            return f"{ids[0]}-{ids[-1]}"
+        return f"{ids[0]}, {ids[1]}, ..., {ids[-1]} (step {step})"
+    return ", ".join(str(i) for i in ids)

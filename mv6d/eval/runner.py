@@ -1,0 +1,319 @@
+"""Evaluate methods and view counts on the scenes of a dataset; the eval JSON document.
+
+Which objects count. For a view list, an object counts when its visible mask has at least one
+pixel in at least one listed view; every method is scored on that same set, so a method that
+cannot see an object (``pvn3d`` on the reference view) fails it, as in the paper's comparison.
+A missed object has distance ``null`` (infinite: a failure at every threshold).
+
+View lists. ``views = v`` uses cameras ``(0, 1, ..., v - 1)``, camera 0 being the reference, on
+every scene, so all methods and counts share the reference frame.
+
+Unreadable scenes. A scene that fails to load is listed in every run's ``failures``; its objects
+(read from ``scene_gt.json`` and ``scene_gt_info.json`` where those can still be read) count as
+not found. A method that raises on a readable scene is listed the same way, for that run only.
+
+The JSON document (``mv6d eval --json``; the schema of ``notes/interfaces.md``)::
+
+    {"checkpoint", "data", "split", "cameras", "scene_ids",
+     "runs": [{"method", "views", "notes", "report": AccuracyReport.to_dict() | null,
+               "objects": [{"scene_id", "view_list", "obj_id", "name", "found",
+                            "add_m", "adds_m", "add_or_adds_m", "T_ref_obj_est", "T_ref_obj_gt",
+                            "score", "time_s"}],
+               "failures": [{"scene_id", "error"}]}]}
+
+``score`` (0..1, null when not found) and ``time_s`` (the method's seconds on the scene) are
+extra fields for the BOP results file; ``report`` is null only for a run without any object.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mv6d.data.dataset import LoaderConfig
+from mv6d.data.format import (
+    SceneRecord,
+    load_scene,
+    load_scene_gt,
+    load_scene_gt_info,
+    load_split_json,
+    scene_dir,
+)
+from mv6d.data.generate import parse_scene_range
+from mv6d.eval.cosypose import FusionConfig
+from mv6d.eval.methods import METHODS, MethodEstimate, SingleViewCache, estimate_poses
+from mv6d.geometry.se3 import compose, invert_transform, make_transform
+from mv6d.inference import InferenceConfig
+from mv6d.metrics import AccuracyReport, ObjectResult, PoseErrors, pose_errors, summarize
+from mv6d.train.trainer import ModelInfo
+
+__all__ = [
+    "SPLITS",
+    "counted_objects",
+    "evaluate_scenes",
+    "report_of_run",
+    "run_distances",
+    "select_scene_ids",
+    "view_list_of",
+    "write_json",
+]
+
+SPLITS: tuple[str, ...] = ("train", "test", "all")
+
+_NO_SCENE_NOTE = "{m} (no scene could be evaluated)"
+
+
+def select_scene_ids(root: Path, split: str, scenes: str | None = None) -> list[int]:
+    """Scene ids of ``split`` ("train", "test" or "all" = both) from ``root/split.json``.
+
+    Args:
+        root: dataset root.
+        split: which split.
+        scenes: optional id filter, ``"A:B"`` (B exclusive), ``"N"`` or a comma list of both:
+            the split's ids among these (e.g. ``"0:100"`` of the test split: 9, 19, ..., 99).
+
+    Returns:
+        Sorted scene ids.
+    """
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    table = load_split_json(Path(root))
+    ids = sorted(table["train"] + table["test"]) if split == "all" else sorted(table[split])
+    if scenes is not None:
+        wanted = set(parse_scene_range(scenes))
+        ids = [s for s in ids if s in wanted]
+    if not ids:
+        where = "" if scenes is None else f" among scenes {scenes!r}"
+        raise ValueError(f"split {split!r} of {root} holds no scenes{where}")
+    return ids
+
+
+def view_list_of(views: int) -> tuple[int, ...]:
+    """The view list of a view count: cameras ``0 .. views - 1``, camera 0 the reference."""
+    if isinstance(views, bool) or not isinstance(views, (int, np.integer)) or views < 1:
+        raise ValueError(f"views must be an int >= 1, got {views!r}")
+    return tuple(range(int(views)))
+
+
+def counted_objects(scene: SceneRecord, view_list: Sequence[int]) -> list[int]:
+    """Indices into ``scene.obj_ids`` of the objects with a visible pixel in a listed view."""
+    idx = [int(c) for c in view_list]
+    pixels = scene.masks_visib[idx].reshape(len(idx), len(scene.obj_ids), -1).any(axis=-1)  # (V, K)
+    return [int(k) for k in np.flatnonzero(pixels.any(axis=0))]
+
+
+def _pose_from_bop(R: Sequence[float], t_mm: Sequence[float]) -> np.ndarray:
+    """A (4, 4) transform from BOP's row-major rotation (re-orthonormalised) and mm translation."""
+    u, _, vt = np.linalg.svd(np.asarray(R, dtype=np.float64).reshape(3, 3))
+    return make_transform(u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt, np.asarray(t_mm, dtype=np.float64) / 1000.0)
+
+
+def _objects_from_files(root: Path, scene_id: int, view_list: Sequence[int]) -> tuple[list[tuple[int, np.ndarray]], str]:
+    """``[(obj_id, T_ref_obj_gt)]`` of an unreadable scene from its JSON files, and a remark."""
+    path = scene_dir(root, scene_id)
+    try:
+        gts = load_scene_gt(path)
+        ref = gts[int(view_list[0])]
+        objects = [(int(g["obj_id"]), _pose_from_bop(g["cam_R_m2c"], g["cam_t_m2c"])) for g in ref]
+    except Exception as exc:  # noqa: BLE001 - any broken file: the objects cannot be counted
+        return [], f"; its ground truth is unreadable too ({type(exc).__name__}: {exc}), so no object is counted"
+    try:
+        infos = load_scene_gt_info(path)
+        seen = [any(infos[int(c)][k]["px_count_visib"] > 0 for c in view_list) for k in range(len(objects))]
+        return [o for o, s in zip(objects, seen) if s], ""
+    except Exception:  # noqa: BLE001 - no visibility: count every ground-truth object
+        return objects, "; scene_gt_info.json unreadable, every ground-truth object counted"
+
+
+def _finite_or_none(value: float) -> float | None:
+    return None if not math.isfinite(value) else float(value)
+
+
+def _object_record(
+    scene_id: int,
+    view_list: tuple[int, ...],
+    obj_id: int,
+    T_gt: np.ndarray,
+    estimate: MethodEstimate | None,
+    info: ModelInfo,
+) -> dict[str, Any]:
+    T_est = None if estimate is None else estimate.T_ref_obj.get(obj_id)
+    R_est, t_est = (None, None) if T_est is None else (T_est[:3, :3], T_est[:3, 3])
+    errors = pose_errors(R_est, t_est, T_gt[:3, :3], T_gt[:3, 3], info.points[obj_id], bool(info.symmetric[obj_id]))
+    return {
+        "scene_id": int(scene_id),
+        "view_list": list(view_list),
+        "obj_id": int(obj_id),
+        "name": info.names[obj_id],
+        "found": T_est is not None,
+        "add_m": _finite_or_none(errors.add_m),
+        "adds_m": _finite_or_none(errors.adds_m),
+        "add_or_adds_m": _finite_or_none(errors.adds_or_add_m),
+        "T_ref_obj_est": None if T_est is None else np.asarray(T_est, dtype=np.float64).tolist(),
+        "T_ref_obj_gt": np.asarray(T_gt, dtype=np.float64).tolist(),
+        "score": None if T_est is None or estimate is None else estimate.scores.get(obj_id),
+        "time_s": None if estimate is None else estimate.timings_ms.get("total", 0.0) / 1e3,
+    }
+
+
+def _inf(value: float | None) -> float:
+    return math.inf if value is None else float(value)
+
+
+def report_of_run(run: Mapping[str, Any]) -> AccuracyReport | None:
+    """The accuracy report of one run of the JSON document, from its per-object distances."""
+    results = [
+        ObjectResult(
+            scene_id=int(o["scene_id"]),
+            obj_id=int(o["obj_id"]),
+            name=str(o["name"]),
+            errors=PoseErrors(_inf(o["add_m"]), _inf(o["adds_m"]), _inf(o["add_or_adds_m"])),
+        )
+        for o in run["objects"]
+    ]
+    return summarize(results) if results else None
+
+
+def run_distances(run: Mapping[str, Any], key: str) -> np.ndarray:
+    """``(n,)`` distances ``key`` ("add_m", "adds_m" or "add_or_adds_m") of a run, inf = missed."""
+    if key not in ("add_m", "adds_m", "add_or_adds_m"):
+        raise ValueError(f"key must be 'add_m', 'adds_m' or 'add_or_adds_m', got {key!r}")
+    return np.array([_inf(o[key]) for o in run["objects"]], dtype=np.float64)
+
+
+def evaluate_scenes(
+    model: torch.nn.Module,
+    root: Path,
+    scene_ids: Sequence[int],
+    methods: Sequence[str],
+    view_counts: Sequence[int],
+    info: ModelInfo,
+    loader_cfg: LoaderConfig,
+    inference_cfg: InferenceConfig = InferenceConfig(),
+    *,
+    checkpoint: str = "",
+    split: str = "test",
+    notes: Mapping[str, str] | None = None,
+    fusion_cfg: FusionConfig = FusionConfig(),
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run every method at every view count on every scene; return the eval JSON document.
+
+    Args:
+        model: the network serving every method.
+        root: dataset root.
+        scene_ids: scenes to evaluate (their folders under ``root``).
+        methods: names from ``METHODS``.
+        view_counts: view counts (each uses ``view_list_of(count)``).
+        info: object tables (``model_info``).
+        loader_cfg: sample construction (points per view, GIVEN camera poses, noise).
+        inference_cfg: voting and fitting settings.
+        checkpoint: recorded in the document.
+        split: recorded in the document.
+        notes: extra text per method, appended to the method's own notes.
+        fusion_cfg: ``cosypose`` matching and refinement settings.
+        progress: show a tqdm bar over the scenes.
+
+    Returns:
+        The document (module docstring), one run per (method, view count) in the given order.
+    """
+    methods = list(methods)
+    bad = [m for m in methods if m not in METHODS]
+    if not methods or bad:
+        raise ValueError(f"methods must be a non-empty list of {METHODS}, got {methods}")
+    counts = [int(v) for v in view_counts]
+    if not counts or len(set(counts)) != len(counts):
+        raise ValueError(f"view_counts must be a non-empty list of distinct counts, got {list(view_counts)}")
+    lists = {v: view_list_of(v) for v in counts}
+    ids = [int(s) for s in scene_ids]
+    if not ids or len(set(ids)) != len(ids):
+        raise ValueError(f"scene_ids must be a non-empty list of distinct ids, got {list(scene_ids)[:8]}")
+    root = Path(root)
+    notes = dict(notes or {})
+    runs = {
+        (m, v): {"method": m, "views": v, "notes": "", "report": None, "objects": [], "failures": []}
+        for m in methods
+        for v in counts
+    }
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(ids, desc=f"eval {root.name}", unit="scene", dynamic_ncols=True)
+    failed_scenes = 0
+    for scene_id in bar if bar is not None else ids:
+        try:
+            scene = load_scene(scene_dir(root, scene_id), scene_id=scene_id, with_full_masks=False)
+            too_few = [v for v in counts if v > scene.num_views]
+            if too_few:
+                raise ValueError(f"scene has {scene.num_views} views, fewer than the view counts {too_few}")
+        except Exception as exc:  # noqa: BLE001 - any unreadable scene is reported, not fatal
+            failed_scenes += 1
+            for (m, v), run in runs.items():
+                objects, remark = _objects_from_files(root, scene_id, lists[v])
+                error = f"unreadable scene: {type(exc).__name__}: {exc}{remark}"
+                run["failures"].append({"scene_id": scene_id, "error": error})
+                run["objects"].extend(_object_record(scene_id, lists[v], o, T, None, info) for o, T in objects)
+            message = f"scene {scene_id}: unreadable ({type(exc).__name__}: {exc}); its objects count as failures"
+            if bar is not None:
+                bar.write(message)
+                bar.set_postfix(unreadable=failed_scenes)
+            else:
+                print(message)
+            continue
+        cache = SingleViewCache()
+        for (m, v), run in runs.items():
+            view_list = lists[v]
+            T_ref_world = invert_transform(scene.T_world_cam[view_list[0]])
+            counted = counted_objects(scene, view_list)
+            try:
+                estimate = estimate_poses(m, model, scene, view_list, info, loader_cfg, inference_cfg, cache, fusion_cfg)
+                run["notes"] = estimate.notes
+            except Exception as exc:  # noqa: BLE001 - one method failing on one scene is a result
+                estimate = None
+                run["failures"].append({"scene_id": scene_id, "error": f"{m}: {type(exc).__name__}: {exc}"})
+            for k in counted:
+                obj_id = int(scene.obj_ids[k])
+                T_gt = compose(T_ref_world, scene.T_world_obj[k])
+                run["objects"].append(_object_record(scene_id, view_list, obj_id, T_gt, estimate, info))
+    if bar is not None:
+        bar.close()
+
+    out_runs = []
+    for (m, v), run in runs.items():
+        extra = notes.get(m, "")
+        run["notes"] = "; ".join(x for x in (run["notes"] or _NO_SCENE_NOTE.format(m=m), extra) if x)
+        report = report_of_run(run)
+        run["report"] = None if report is None else report.to_dict()
+        out_runs.append(run)
+    return {
+        "checkpoint": str(checkpoint),
+        "data": str(root),
+        "split": split,
+        "cameras": loader_cfg.camera_poses,
+        "scene_ids": ids,
+        "points_per_view": loader_cfg.points_per_view,
+        "inference": asdict(inference_cfg),
+        "fusion": asdict(fusion_cfg),
+        "object_rule": "objects with >= 1 visible pixel in a listed view; view list = cameras 0..views-1",
+        "runs": out_runs,
+    }
+
+
+def write_json(path: Path, doc: Mapping[str, Any]) -> Path:
+    """Write the document to ``path`` atomically (a temporary file, then a rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{time.time_ns()}.tmp")
+    tmp.write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    tmp.replace(path)
+    return path

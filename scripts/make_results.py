@@ -1,0 +1,448 @@
+"""Regenerate docs/results.md: the paper's Tables I-III measured with `mv6d eval`, beside the paper.
+
+One command runs every evaluation and writes the page, its plots, and the JSON / BOP files:
+
+    OMP_NUM_THREADS=1 python scripts/make_results.py --checkpoint assets/checkpoints/mv6d_cpu_movingcam.pt
+
+Each evaluation is a plain `mv6d eval` command (printed as it runs, and listed on the page), its
+JSON document and BOP CSV files going to ``--out`` (default ``out/results``, ignored by git).
+``--skip-eval`` renders the page again from the JSON files already there; ``--only NAME`` runs
+some of the evaluations (the others are read from ``--out``). An experiment whose dataset is
+missing is listed as not run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@dataclass(frozen=True)
+class Experiment:
+    name: str
+    title: str
+    data: str
+    split: str
+    views: str
+    cameras: str
+    methods: str = "mv6d,pvn3d,cosypose"
+
+
+EXPERIMENTS: tuple[Experiment, ...] = (
+    Experiment("fixcam", "FixCam, held-out test scenes", "data/mv-ycb-fixcam", "test", "3", "true"),
+    Experiment("wigglecam_nominal", "WiggleCam, nominal camera poses given", "data/mustshow-wigglecam", "all", "3", "nominal"),
+    Experiment("wigglecam_true", "WiggleCam, true camera poses given", "data/mustshow-wigglecam", "all", "3", "true"),
+    Experiment("fixcam_paired", "FixCam cameras on the WiggleCam scenes' layouts", "data/mustshow-fixcam", "all", "3", "true"),
+    Experiment("movingcam", "MovingCam, held-out test scenes, 1-4 views", "data/mv-ycb-movingcam", "test", "1,2,3,4", "true"),
+)  # fmt: skip
+
+# The paper's Tables I and II (facts.md): ADD-S AUC, ADD(-S) AUC, ADD-S < 2 cm, ADD(-S) < 2 cm.
+PAPER_TABLES = {
+    "fixcam": {
+        "PVN3D (1 view)": (81.3, 74.9, 82.1, 73.0),
+        "CosyPose (unknown cams)": (90.8, 82.4, 92.9, 80.6),
+        "CosyPose (known cams)": (91.9, 84.6, 93.0, 82.4),
+        "MV6D (3 views)": (96.9, 94.8, 98.8, 96.5),
+    },
+    "wigglecam": {
+        "PVN3D (1 view)": (80.8, 74.0, 82.0, 72.4),
+        "CosyPose (unknown cams)": (90.0, 81.0, 92.3, 78.9),
+        "CosyPose (known cams)": (91.3, 83.4, 92.6, 81.6),
+        "MV6D (3 views)": (96.2, 93.0, 98.7, 96.0),
+    },
+}
+# The paper's Table III (mv6d-paper.tex), per class: PVN3D 1 view, MV6D 1, 2, 3, 4 views; each (ADD-S, ADD(-S)).
+PAPER_TABLE_III = {
+    "002_master_chef_can": ((94.5, 91.5), (94.6, 91.4), (98.1, 97.1), (98.2, 97.7), (98.2, 97.7)),
+    "003_cracker_box": ((97.2, 96.8), (96.9, 96.3), (97.9, 97.7), (98.2, 98.0), (98.2, 98.1)),
+    "004_sugar_box": ((93.1, 90.5), (91.9, 89.5), (97.5, 96.7), (98.0, 97.6), (98.1, 97.8)),
+    "005_tomato_soup_can": ((87.7, 83.6), (87.3, 83.3), (97.3, 95.4), (98.2, 97.2), (98.4, 97.7)),
+    "006_mustard_bottle": ((91.2, 87.2), (90.2, 86.8), (97.2, 95.5), (97.7, 96.9), (97.9, 97.2)),
+    "007_tuna_fish_can": ((78.6, 71.6), (77.3, 70.8), (93.1, 88.5), (97.5, 94.5), (97.6, 95.3)),
+    "008_pudding_box": ((86.4, 82.6), (85.4, 82.0), (95.8, 94.3), (97.7, 96.8), (98.3, 97.6)),
+    "009_gelatin_box": ((78.1, 73.4), (76.3, 72.2), (93.4, 90.4), (96.5, 94.6), (97.7, 96.4)),
+    "010_potted_meat_can": ((88.0, 84.9), (86.9, 83.7), (97.2, 96.1), (98.3, 97.6), (98.4, 97.9)),
+    "011_banana": ((80.9, 73.0), (80.5, 73.0), (94.3, 90.1), (96.7, 94.2), (97.5, 95.9)),
+    "035_power_drill": ((94.4, 92.6), (93.6, 91.5), (97.1, 96.3), (97.2, 96.8), (97.8, 97.4)),
+    "ALL": ((88.2, 84.4), (87.4, 83.7), (96.3, 94.4), (97.7, 96.5), (98.0, 97.2)),
+}
+METRIC_NAMES = ("ADD-S AUC", "ADD(-S) AUC", "ADD-S < 2 cm", "ADD(-S) < 2 cm")
+METRIC_KEYS = ("adds_auc", "adds_or_add_auc", "adds_below_pct", "adds_or_add_below_pct")
+
+
+@dataclass
+class Args:
+    checkpoint: Path = Path("assets/checkpoints/mv6d_cpu_movingcam.pt")
+    """Checkpoint to evaluate."""
+    out: Path = Path("out/results")
+    """Folder for the JSON documents, BOP CSV files and the run log."""
+    docs: Path = Path("docs")
+    """Folder of results.md and its plots (results_*.png)."""
+    skip_eval: bool = False
+    """Only render the page from the JSON files in --out."""
+    only: tuple[str, ...] = ()
+    """Run only these experiments (names: fixcam, wigglecam_nominal, wigglecam_true, fixcam_paired, movingcam)."""
+
+
+def eval_command(exp: Experiment, checkpoint: Path, out: Path) -> list[str]:
+    return [
+        "mv6d", "eval", "--checkpoint", str(checkpoint), "--data", exp.data, "--split", exp.split,
+        "--views", exp.views, "--method", exp.methods, "--cameras", exp.cameras,
+        "--json", str(out / f"{exp.name}.json"), "--bop-csv", str(out / f"{exp.name}.csv"),
+    ]  # fmt: skip
+
+
+def run_experiments(args: Args) -> None:
+    args.out.mkdir(parents=True, exist_ok=True)
+    meta_path = args.out / "meta.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+    env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
+    for exp in EXPERIMENTS:
+        if args.only and exp.name not in args.only:
+            continue
+        if not (REPO / exp.data / "split.json").is_file():
+            print(f"skip {exp.name}: {exp.data} is missing", flush=True)
+            meta[exp.name] = {"skipped": f"{exp.data} is missing"}
+            continue
+        cmd = eval_command(exp, args.checkpoint, args.out)
+        print("$ " + shlex.join(cmd), flush=True)
+        start = time.perf_counter()
+        log = (args.out / f"{exp.name}.log").open("w")
+        code = subprocess.run([sys.executable, "-m", "mv6d", *cmd[1:]], cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT).returncode
+        log.close()
+        seconds = time.perf_counter() - start
+        print(f"  exit {code} after {seconds:.0f} s (log {args.out / (exp.name + '.log')})", flush=True)
+        meta[exp.name] = {"command": shlex.join(cmd), "exit": code, "seconds": round(seconds, 1)}
+        meta_path.write_text(json.dumps(meta, indent=1) + "\n")
+
+
+# -- rendering ----------------------------------------------------------------------------------
+
+
+def _run(doc: dict, method: str, views: int) -> dict | None:
+    return next((r for r in doc["runs"] if r["method"] == method and r["views"] == views), None)
+
+
+def _all(run: dict | None, key: str) -> float | None:
+    return None if run is None or run["report"] is None else run["report"]["all"][key]
+
+
+def _fmt(x: float | None) -> str:
+    return "–" if x is None else f"{x:.1f}"
+
+
+def _paired_bootstrap_se(run_a: dict, run_b: dict, key: str = "add_or_adds_m", rounds: int = 500) -> float:
+    """Standard error of AUC(run_b) - AUC(run_a) by resampling SCENES (both runs on the same scenes)."""
+    import numpy as np
+
+    from mv6d.metrics import auc
+
+    def by_scene(run: dict) -> dict[int, list[float]]:
+        out: dict[int, list[float]] = {}
+        for o in run["objects"]:
+            out.setdefault(o["scene_id"], []).append(np.inf if o[key] is None else o[key])
+        return out
+
+    a, b = by_scene(run_a), by_scene(run_b)
+    ids = sorted(set(a) & set(b))
+    rng = np.random.default_rng(0)
+    diffs = []
+    for _ in range(rounds):
+        pick = rng.choice(ids, size=len(ids), replace=True)
+        da = np.concatenate([a[i] for i in pick])
+        db = np.concatenate([b[i] for i in pick])
+        diffs.append(auc(db) - auc(da))
+    return float(np.std(diffs))
+
+
+def _side_by_side(doc: dict, paper: dict[str, tuple[float, ...]]) -> str:
+    ours = [("pvn3d (ours, 1 view)", _run(doc, "pvn3d", 3)), ("cosypose (ours, known cams)", _run(doc, "cosypose", 3)),
+            ("mv6d (ours, 3 views)", _run(doc, "mv6d", 3))]  # fmt: skip
+    cols = ["PVN3D (1 view)", "pvn3d (ours, 1 view)", "CosyPose (unknown cams)", "CosyPose (known cams)",
+            "cosypose (ours, known cams)", "MV6D (3 views)", "mv6d (ours, 3 views)"]  # fmt: skip
+    by_name = dict(ours)
+    lines = ["| ALL (pooled) | " + " | ".join(cols) + " |", "|:--|" + "--:|" * len(cols)]
+    for i, (name, key) in enumerate(zip(METRIC_NAMES, METRIC_KEYS)):
+        cells = [f"**{_fmt(_all(by_name[c], key))}**" if c in by_name else f"{paper[c][i]:.1f}" for c in cols]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines.append("| objects | " + " | ".join(str(by_name[c]["report"]["all"]["count"]) if c in by_name else "" for c in cols) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _ordering(doc: dict, views: int, key: str = "adds_or_add_auc") -> str:
+    values = {m: _all(_run(doc, m, views), key) for m in ("mv6d", "cosypose", "pvn3d")}
+    ranked = sorted((m for m in values if values[m] is not None), key=lambda m: -values[m])
+    return " > ".join(f"{m} ({values[m]:.1f})" for m in ranked)
+
+
+def _drop_table(fix: dict, wig: dict) -> str:
+    lines = [
+        "| ALL, ADD(-S) AUC / ADD-S AUC | FixCam cameras | WiggleCam, nominal poses given | change (± s.e.) |",
+        "|:--|--:|--:|--:|",
+    ]
+    for m in ("mv6d", "cosypose", "pvn3d"):
+        a, b = _run(fix, m, 3), _run(wig, m, 3)
+        if a is None or b is None:
+            continue
+        cells = [(_all(a, key), _all(b, key), _paired_bootstrap_se(a, b, dist)) for key, dist in
+                 (("adds_or_add_auc", "add_or_adds_m"), ("adds_auc", "adds_m"))]  # fmt: skip
+        fx = " / ".join(_fmt(x) for x, _, _ in cells)
+        wg = " / ".join(_fmt(y) for _, y, _ in cells)
+        ch = " / ".join(f"{y - x:+.1f} ± {se:.1f}" for x, y, se in cells)
+        lines.append(f"| {m} | {fx} | {wg} | {ch} |")
+    note = ("s.e.: standard error of the change from a paired bootstrap over the 20 scenes (scenes "
+            "resampled with replacement, 500 rounds).\n")
+    return "\n".join(lines) + "\n\n" + note
+
+
+def _table_iii(doc: dict) -> str:
+    """Per class: ours (bold) and the paper's ADD-S / ADD(-S) AUC for PVN3D 1 view and MV6D 1-4 views."""
+    cols = [("PVN3D 1 view", "pvn3d", 1)] + [(f"MV6D {v} view{'s' if v > 1 else ''}", "mv6d", v) for v in (1, 2, 3, 4)]
+    rows: dict[str, list[str]] = {}
+    for i, (_, method, views) in enumerate(cols):
+        run = _run(doc, method, views)
+        report = None if run is None else run["report"]
+        for row in [] if report is None else [*report["classes"], report["all"]]:
+            paper = PAPER_TABLE_III.get(row["label"])
+            ref = "" if paper is None else f" ({paper[i][0]:.1f} / {paper[i][1]:.1f})"
+            rows.setdefault(row["label"], ["–"] * len(cols))[i] = (
+                f"**{row['adds_auc']:.1f} / {row['adds_or_add_auc']:.1f}**{ref}"
+            )
+    lines = ["| Class: ADD-S / ADD(-S) AUC, ours **bold** (paper) | " + " | ".join(c for c, _, _ in cols) + " |",
+             "|:--|" + "--:|" * len(cols)]  # fmt: skip
+    lines += [f"| {label} | " + " | ".join(cells) + " |" for label, cells in rows.items()]
+    return "\n".join(lines) + "\n"
+
+
+def _table_iii_all(doc: dict) -> str:
+    cols = [("PVN3D 1 view", "pvn3d", 1)] + [(f"MV6D {v} view{'s' if v > 1 else ''}", "mv6d", v) for v in (1, 2, 3, 4)]
+    lines = ["| ALL, ADD-S / ADD(-S) AUC | " + " | ".join(c for c, _, _ in cols) + " |", "|:--|" + "--:|" * len(cols)]
+    ours = [f"**{_fmt(_all(_run(doc, m, v), 'adds_auc'))} / {_fmt(_all(_run(doc, m, v), 'adds_or_add_auc'))}**" for _, m, v in cols]
+    paper = [f"{a:.1f} / {b:.1f}" for a, b in PAPER_TABLE_III["ALL"]]
+    lines += ["| ours | " + " | ".join(ours) + " |", "| paper | " + " | ".join(paper) + " |"]
+    cosy = [_run(doc, "cosypose", v) for v in (1, 2, 3, 4)]
+    if any(c is not None for c in cosy):
+        cells = ["–"] + [f"{_fmt(_all(c, 'adds_auc'))} / {_fmt(_all(c, 'adds_or_add_auc'))}" for c in cosy]
+        lines.append("| ours, cosypose (known cams) | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def render(args: Args) -> Path:
+    sys.path.insert(0, str(REPO))
+    from mv6d.eval.plots import CURVES, plot_accuracy_curves
+    from mv6d.eval.report import scene_id_summary, summary_table
+
+    meta_path = args.out / "meta.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+    docs: dict[str, dict] = {}
+    for exp in EXPERIMENTS:
+        path = args.out / f"{exp.name}.json"
+        if path.is_file():
+            docs[exp.name] = json.loads(path.read_text())
+    if not docs:
+        raise SystemExit(f"no evaluation JSON in {args.out}: run without --skip-eval first")
+    checkpoints = sorted({d["checkpoint"] for d in docs.values()})
+
+    md: list[str] = [
+        "# Results: the paper's Tables I-III on this project's data\n",
+        "Regenerate this page (every evaluation, plot and number on it) with one command:\n",
+        "```bash\nOMP_NUM_THREADS=1 python scripts/make_results.py --checkpoint " + " ".join(checkpoints) + "\n```\n",
+        "It runs the `mv6d eval` commands listed under each table (their JSON documents, with every "
+        "pose and distance, and BOP results files go to `out/results/`), then writes this page; "
+        "`--skip-eval` only re-renders it from those JSON files.\n",
+        "## What was measured, and how it differs from the paper's setup\n",
+        f"- Checkpoint `{', '.join(checkpoints)}`. The shipped one is the `cpu` preset (1.24 M parameters, "
+        "1,024 points per view, half-resolution images), trained on CPU on 270 MovingCam scenes with 1-4 "
+        "views, a snapshot at step 3,300 of 5,000; the paper's network is the full-size one trained on "
+        "8,333 scenes per dataset on GPUs.\n",
+        "- **pvn3d** is not a separately trained PVN3D: it is the same checkpoint run on the reference view "
+        "alone (the MovingCam model was trained with 1..4 views, so it is a single-view model too, as the "
+        "paper's Table III shows for its own MovingCam model).\n",
+        "- **cosypose** is the paper's \"CosyPose, known camera poses\" column, rebuilt: the pvn3d run on "
+        "every view, each view's candidates moved into the reference frame with the GIVEN camera pose, "
+        "matched across views by centre distance, then one object-level robust fit of the model keypoints "
+        "to all views' voted keypoints (Huber-weighted Kabsch, leave-one-out outlier views dropped); an "
+        "object seen by one view keeps its single-view pose. The unknown-camera-poses variant was not "
+        "built, so its paper column has no counterpart here.\n",
+        "- The view list of V views is cameras 0..V-1 of every scene (camera 0 is the reference frame). "
+        "Every method is scored on the same objects: those with at least one visible pixel in a listed "
+        "view, so pvn3d fails the objects its single view does not see (as in the paper's comparison). A "
+        "missed object counts as a failure at every threshold. ALL is pooled over all objects (as the papers "
+        "report); per-class tables and the MEAN of classes are in the JSON documents and `mv6d eval`'s output.\n",
+        "- The scenes come from this project's generator (`mv6d generate`), not the unpublished MV-YCB "
+        "datasets: same objects, rigs and camera intrinsics, our procedural textures and physics. The "
+        "shipped checkpoint saw only MovingCam TRAIN scenes, so every scene below is unseen (the FixCam and "
+        "WiggleCam layouts differ from MovingCam's; WiggleCam's test split holds only 2 scenes, so all its "
+        "20 scenes are used).\n",
+    ]
+
+    def commands(name: str) -> str:
+        m = meta.get(name, {})
+        if "command" not in m:
+            return ""
+        return f"Command ({m['seconds']:.0f} s on one CPU core):\n\n```bash\n{m['command']}\n```\n"
+
+    def plots(name: str, title: str) -> str:
+        # pvn3d at V > 1 and cosypose at 1 view repeat the 1-view run on other object sets: left out.
+        runs = [r for r in docs[name]["runs"] if not (r["method"] == "pvn3d" and r["views"] > 1 and name == "movingcam")
+                and not (r["method"] == "cosypose" and r["views"] == 1)]  # fmt: skip
+        paths = plot_accuracy_curves(runs, args.docs, title, prefix=f"results_{name}")
+        return " ".join(f"![{title}: {curve[1]} accuracy curve]({p.name})" for p, curve in zip(paths, CURVES)) + "\n"
+
+    def scenes(doc: dict) -> str:
+        return f"{len(doc['scene_ids'])} scenes of `{doc['data']}` ({doc['split']} split; ids {scene_id_summary(doc['scene_ids'])})"
+
+    # Table I
+    md.append("## Table I: FixCam (3 views, true camera poses)\n")
+    if "fixcam" in docs:
+        d = docs["fixcam"]
+        md += [f"{scenes(d)}. Bold: measured here; the rest: the paper.\n", _side_by_side(d, PAPER_TABLES["fixcam"]),
+               f"Measured ordering by ADD(-S) AUC: {_ordering(d, 3)} (paper: MV6D > CosyPose > PVN3D).\n",
+               commands("fixcam"), plots("fixcam", "FixCam test scenes")]  # fmt: skip
+    else:
+        md.append(f"Not run ({meta.get('fixcam', {}).get('skipped', 'no JSON')}).\n")
+
+    # Table II
+    md.append("## Table II: WiggleCam (3 views; nominal camera poses given, the paper's situation)\n")
+    if "wigglecam_nominal" in docs:
+        d = docs["wigglecam_nominal"]
+        md += [f"{scenes(d)}: the WiggleCam rig's cameras are moved by 3 cm (std per axis) off their nominal "
+               "poses, and every method is given the nominal ones.\n",
+               _side_by_side(d, PAPER_TABLES["wigglecam"]),
+               f"Measured ordering by ADD(-S) AUC: {_ordering(d, 3)} (paper: MV6D > CosyPose > PVN3D).\n",
+               commands("wigglecam_nominal"), plots("wigglecam_nominal", "WiggleCam, nominal poses")]  # fmt: skip
+        if "fixcam_paired" in docs:
+            md += ["**The drop from FixCam**, on the same 20 object layouts (`data/mustshow-fixcam` has the "
+                   "same scenes seen by the exact FixCam rig):\n", _drop_table(docs["fixcam_paired"], d),
+                   commands("fixcam_paired")]  # fmt: skip
+        if "wigglecam_true" in docs:
+            t = docs["wigglecam_true"]
+            md += ["With the TRUE (wiggled) camera poses given instead:\n", summary_table([_run(t, m, 3) for m in ("mv6d", "cosypose", "pvn3d")]),
+                   commands("wigglecam_true"), plots("wigglecam_true", "WiggleCam, true poses")]  # fmt: skip
+    else:
+        md.append("Not run.\n")
+
+    # Table III
+    md.append("## Table III: MovingCam (one model, 1-4 views)\n")
+    if "movingcam" in docs:
+        d = docs["movingcam"]
+        md += [f"{scenes(d)}. ALL row, ours (bold) and the paper's:\n", _table_iii_all(d),
+               "Per class, ours beside the paper's Table III:\n", _table_iii(d), commands("movingcam"),
+               plots("movingcam", "MovingCam test scenes")]  # fmt: skip
+    else:
+        md.append("Not run.\n")
+
+    md.append("## Where and why the numbers differ from the paper's\n")
+    md.append(_discussion(docs))
+    out = args.docs / "results.md"
+    out.write_text("\n".join(md))
+    print(f"wrote {out}")
+    return out
+
+
+def _discussion(docs: dict[str, dict]) -> str:
+    """The comparison with the paper, every claim read off the measured numbers."""
+    parts = []
+    if "fixcam" in docs:
+        d = docs["fixcam"]
+        m, c, p = (_all(_run(d, k, 3), "adds_or_add_auc") for k in ("mv6d", "cosypose", "pvn3d"))
+        ms = _all(_run(d, "mv6d", 3), "adds_auc")
+        below = _all(_run(d, "mv6d", 3), "adds_or_add_below_pct")
+        parts.append(
+            f"All our numbers are far below the paper's (FixCam mv6d: ADD(-S) AUC {m:.1f} vs 94.8, ADD-S AUC "
+            f"{ms:.1f} vs 96.9, ADD(-S) < 2 cm {below:.1f}% vs 96.5%). The gap lies in the checkpoint, not "
+            "the protocol (the metric code is checked against brute-force references in "
+            "`tests/test_eval_metrics.py`): a 1.24 M-parameter network, 1,024 points per view, 3,300 CPU "
+            "steps on 270 scenes, against the paper's full network trained on 8,333 scenes per dataset. "
+            f"ADD-S, which forgives a wrong rotation about a symmetric-looking shape, reaches {ms:.1f}, "
+            f"while ADD (= ADD(-S) here, no class is symmetric) stays at {m:.1f}: the objects are found and "
+            "placed roughly, their rotations are not, so almost no object is within 2 cm in ADD.\n\n"
+        )
+        paper_order = m is not None and c is not None and p is not None and m > c > p
+        parts.append(
+            f"On FixCam we measure {_ordering(d, 3)} in ADD(-S) AUC: "
+            + ("the paper's ordering. " if paper_order else "NOT the paper's ordering (MV6D > CosyPose > PVN3D); we report it as measured and did not tune anything to change it. ")
+        )
+        if m is not None and c is not None and p is not None and min(m, c) > p:
+            parts.append(
+                "Both multi-view methods beat the single view, because objects hidden or barely visible "
+                "in the reference view are seen by another camera. "
+            )
+        if c is not None and m is not None:
+            se = _paired_bootstrap_se(_run(d, "mv6d", 3), _run(d, "cosypose", 3))
+            parts.append(
+                f"The cosypose - mv6d difference is {c - m:+.1f} ± {se:.1f} (paired bootstrap standard error "
+                "over the scenes). "
+            )
+        if not paper_order and c is not None and m is not None and c >= m:
+            parts.append(
+                "That cosypose is level with or ahead of mv6d is plausible for this checkpoint: it averages "
+                "three independent single-view estimates of each object with a robust fit, which damps a weak "
+                "network's per-view vote errors, whereas the paper's advantage of fusing points comes from a "
+                "network trained well enough to exploit the fused cloud. We have not verified this "
+                "explanation (a better checkpoint, rerun with the same command, would test it). "
+            )
+        parts.append("\n\n")
+    if "wigglecam_nominal" in docs and "fixcam_paired" in docs:
+        w, f = docs["wigglecam_nominal"], docs["fixcam_paired"]
+        drops = {}
+        for k in ("mv6d", "cosypose", "pvn3d"):
+            a, b = _all(_run(f, k, 3), "adds_or_add_auc"), _all(_run(w, k, 3), "adds_or_add_auc")
+            drops[k] = None if a is None or b is None else b - a
+        parts.append(
+            "WiggleCam with nominal poses, against the same 20 layouts seen by the exact FixCam rig: ADD(-S) "
+            "AUC changes by " + ", ".join(f"{k} {_fmt(v) if v is None else f'{v:+.1f}'}" for k, v in drops.items())
+            + " (paper: MV6D -1.8, CosyPose known cams -1.2, PVN3D -0.9; standard errors in the table). "
+            "Our rig moves every camera by 3 cm per axis (std) off its nominal pose, which misplaces the "
+            "other views' points (mv6d) or candidates (cosypose) by several cm in the reference frame, "
+            "probably more than the paper's \"slight\" deviation, and the checkpoint was trained with true "
+            "poses only; so larger drops than the paper's are expected. "
+            + ("cosypose, which moves each view's whole candidate with the wrong pose, loses more than mv6d. "
+               if drops["cosypose"] is not None and drops["mv6d"] is not None and drops["cosypose"] < drops["mv6d"] else "")
+            +             "pvn3d is given no camera pose, so its change comes only from the moved cameras seeing the "
+            "scenes differently. "
+        )
+        wm = _all(_run(w, "mv6d", 3), "adds_or_add_auc")
+        others = [_all(_run(w, k, 3), "adds_or_add_auc") for k in ("cosypose", "pvn3d")]
+        if wm is not None and all(o is not None for o in others):
+            ahead = wm > max(others)  # type: ignore[type-var]
+            se = _paired_bootstrap_se(_run(w, "cosypose", 3), _run(w, "mv6d", 3))
+            parts.append(
+                f"On WiggleCam with nominal poses mv6d is {'ahead of' if ahead else 'NOT ahead of'} both "
+                f"baselines ({_ordering(w, 3)}; mv6d - cosypose = {wm - others[0]:+.1f} ± {se:.1f}).\n\n"
+            )
+    if "movingcam" in docs:
+        d = docs["movingcam"]
+        series = [_all(_run(d, "mv6d", v), "adds_or_add_auc") for v in (1, 2, 3, 4)]
+        series_s = [_all(_run(d, "mv6d", v), "adds_auc") for v in (1, 2, 3, 4)]
+        mono = all(a is not None and b is not None and b >= a for a, b in zip(series, series[1:]))
+        mono_s = all(a is not None and b is not None and b >= a for a, b in zip(series_s, series_s[1:]))
+        parts.append(
+            "On MovingCam, one model over 1, 2, 3, 4 views gives ADD-S AUC "
+            + ", ".join(_fmt(x) for x in series_s) + " and ADD(-S) AUC " + ", ".join(_fmt(x) for x in series)
+            + (": both grow with every added view, as in the paper." if mono and mono_s else
+               ": not monotone in the view count in every metric, unlike the paper (" + ("ADD-S grows, " if mono_s else "ADD-S does not grow at every step, ")
+               + ("ADD(-S) grows)." if mono else "ADD(-S) does not grow at every step)."))
+            + " Its 1-view column is identical to pvn3d's by construction (the same network on the same view).\n"
+        )
+    return "".join(parts)
+
+
+def main(args: Args) -> None:
+    if not args.skip_eval:
+        run_experiments(args)
+    render(args)
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

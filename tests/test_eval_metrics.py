@@ -1,0 +1,77 @@
+"""The metric code the evaluation reports with, against independent computations.
+
+ADD and ADD-S by brute force with scipy's ``cdist`` on a few poses; AUC by the closed form of
+facts.md; the "< 2 cm" shares and the accuracy curve by counting; the ALL row pooled over objects
+and the MEAN row over classes with plain numpy; and the curves the plots draw.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.distance import cdist
+from scipy.spatial.transform import Rotation
+
+from mv6d.eval.runner import report_of_run, run_distances
+from mv6d.metrics import accuracy_curve, auc, pose_errors, share_below
+
+
+def _closed_form_auc(d: np.ndarray, max_m: float = 0.1) -> float:
+    d = np.where(d > max_m, np.inf, d)
+    finite = d[np.isfinite(d)]
+    if finite.size == 0:
+        return 0.0
+    return 100.0 * (np.mean(np.clip(1.0 - d / max_m, 0.0, None)) + finite.max() / (max_m * d.size))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_add_and_adds_by_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(-0.06, 0.06, size=(300, 3))
+    R_gt, R_est = Rotation.random(2, random_state=seed).as_matrix()
+    t_gt = rng.uniform(-0.2, 0.2, 3) + [0, 0, 0.7]
+    t_est = t_gt + rng.normal(0, 0.01, 3)
+    est, gt = pts @ R_est.T + t_est, pts @ R_gt.T + t_gt
+    errors = pose_errors(R_est, t_est, R_gt, t_gt, pts, symmetric=False)
+    assert errors.add_m == pytest.approx(np.diag(cdist(est, gt)).mean(), rel=1e-12)
+    assert errors.adds_m == pytest.approx(cdist(gt, est).min(axis=1).mean(), rel=1e-12)
+    assert errors.adds_or_add_m == errors.add_m
+    assert pose_errors(R_est, t_est, R_gt, t_gt, pts, symmetric=True).adds_or_add_m == errors.adds_m
+    missed = pose_errors(None, None, R_gt, t_gt, pts, symmetric=False)
+    assert np.isinf([missed.add_m, missed.adds_m, missed.adds_or_add_m]).all()
+
+
+def test_auc_share_and_curve_against_the_closed_forms():
+    rng = np.random.default_rng(1)
+    d = np.concatenate([rng.uniform(0, 0.14, 40), [np.inf, np.inf, 0.1, 0.02]])
+    assert auc(d) == pytest.approx(_closed_form_auc(d), abs=1e-9)
+    assert share_below(d, 0.02) == pytest.approx(100.0 * np.count_nonzero(d < 0.02) / d.size)
+    thresholds = np.linspace(0, 0.1, 11)
+    expected = np.array([np.count_nonzero(d < th) for th in thresholds]) / d.size
+    np.testing.assert_allclose(accuracy_curve(d, thresholds), expected)
+
+
+def _obj(scene_id: int, obj_id: int, d: float | None) -> dict:
+    return {"scene_id": scene_id, "obj_id": obj_id, "name": f"obj{obj_id}", "add_m": d, "adds_m": d if d is None else d / 2,
+            "add_or_adds_m": d}  # fmt: skip
+
+
+def test_pooled_all_and_mean_of_classes_rows():
+    rng = np.random.default_rng(2)
+    objects = [
+        _obj(s, o, None if rng.random() < 0.15 else float(rng.uniform(0, 0.12)))
+        for s in range(12) for o in (1, 2, 5) if not (o == 5 and s % 3 == 0)
+    ]  # fmt: skip
+    report = report_of_run({"objects": objects})
+    d = run_distances({"objects": objects}, "add_or_adds_m")
+    assert report.all.count == len(objects) and np.isinf(d).sum() == sum(o["add_m"] is None for o in objects)
+    assert report.all.adds_or_add_auc == pytest.approx(_closed_form_auc(d), abs=1e-9)
+    assert report.all.adds_auc == pytest.approx(_closed_form_auc(run_distances({"objects": objects}, "adds_m")), abs=1e-9)
+    per_class = [_closed_form_auc(d[[o["obj_id"] == c for o in objects]]) for c in (1, 2, 5)]
+    assert [row.adds_or_add_auc for row in report.classes] == pytest.approx(per_class, abs=1e-9)
+    assert report.mean_of_classes.adds_or_add_auc == pytest.approx(np.mean(per_class), abs=1e-9)
+    # Pooling weights classes by their object count, so ALL and MEAN differ in general.
+    assert report.all.adds_or_add_auc != pytest.approx(report.mean_of_classes.adds_or_add_auc, abs=1e-6)
+    assert report_of_run({"objects": []}) is None
+    with pytest.raises(ValueError, match="key must be"):
+        run_distances({"objects": objects}, "add")
