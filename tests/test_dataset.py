@@ -32,6 +32,7 @@ from mv6d.data.dataset import (
 from mv6d.data.models import ObjectModel
 from mv6d.data.views import ViewCountBatchSampler, training_view_lists
 from mv6d.geometry.camera import Intrinsics, look_at
+from mv6d.geometry.normals import normals_from_depth
 from mv6d.geometry.se3 import make_transform, rotvec_to_matrix
 
 INTR = Intrinsics(75.0, 75.0, 39.5, 29.5, 80, 60)
@@ -514,3 +515,30 @@ def test_bad_arguments_are_rejected(data):
         LoaderConfig(points_per_view=0)
     with pytest.raises(ValueError, match="perturb_sigma_t_m"):
         LoaderConfig(perturb_sigma_t_m=-1.0)
+
+
+def test_budgeted_sample_matches_the_scene_read_independently(data):
+    """A sample with a point budget against references computed here from the scene on disk:
+    the full normal map (normals_from_depth), the masks pixel by pixel, the images by torch."""
+    root, _ = data
+    view_list = (2, 0, 1)
+    ds = _dataset(root, LoaderConfig(points_per_view=150), view_lists=[view_list])
+    s = ds[_item(ds, 1, view_list)]
+    scene = fmt.load_scene(fmt.scene_dir(root, 1), scene_id=1)
+    cams = np.asarray(view_list)[s.view_index.numpy()]
+    u, v = s.pixel_uv[:, 0].numpy(), s.pixel_uv[:, 1].numpy()
+    expected_images = torch.from_numpy(scene.rgb[list(view_list)]).permute(0, 3, 1, 2).float() / 255.0
+    assert s.images.is_contiguous() and s.images.dtype == torch.float32
+    assert torch.equal(s.images, expected_images)
+    labels = np.zeros(len(u), dtype=np.int64)
+    for i in range(len(u)):
+        hit = [k for k in range(len(scene.obj_ids)) if scene.masks_visib[cams[i], k, v[i], u[i]]]
+        labels[i] = label_of_obj_id(scene.obj_ids[hit[0]]) if hit else 0
+    np.testing.assert_array_equal(s.labels.numpy(), labels)
+    assert (labels > 0).sum() > 20 and len(np.unique(labels)) > 2  # not a vacuous check
+    for i, c in enumerate(view_list):
+        sel = s.view_index.numpy() == i
+        full = normals_from_depth(scene.depth_m[c], scene.intrinsics)[v[sel], u[sel]]
+        assert np.isfinite(full).all()  # only pixels with a normal were drawn
+        R_ref_cam = s.T_ref_cam[i, :3, :3].double().numpy()
+        np.testing.assert_allclose(s.normals[sel].numpy(), full @ R_ref_cam.T, atol=1e-6)

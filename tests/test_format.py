@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import cv2
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -123,3 +124,33 @@ def test_bad_shapes_are_rejected():
     bad[0, 0, 0] = np.nan
     with pytest.raises(ValueError, match="T_world_cam"):
         fmt.SceneRecord(**{**rec.__dict__, "T_world_cam": bad})
+
+
+def test_loading_chosen_views_without_full_masks_gives_the_same_arrays(tmp_path):
+    rec = _record(np.random.default_rng(5), V=4)
+    fmt.save_scene(tmp_path / "s", rec)
+    full = fmt.load_scene(tmp_path / "s", scene_id=5)
+    part = fmt.load_scene(tmp_path / "s", scene_id=5, views=[3, 1], with_full_masks=False)
+    for name in ("rgb", "depth_m", "T_world_cam", "T_world_cam_nominal", "masks_visib"):
+        got, expected = getattr(part, name), getattr(full, name)[[3, 1]]
+        assert got.dtype == expected.dtype, name
+        np.testing.assert_array_equal(got, expected, err_msg=name)
+    np.testing.assert_allclose(part.T_world_obj, full.T_world_obj, atol=1e-8)  # from view 3, not 0
+    np.testing.assert_array_equal(part.masks_full, part.masks_visib)
+    assert not np.shares_memory(part.masks_full, part.masks_visib)  # a copy, as documented
+    assert part.depth_m.dtype == np.float32 and part.depth_m.flags.c_contiguous
+    # Depth: value * depth_scale mm, in float32, computed independently from the PNG.
+    raw = cv2.imread(str(tmp_path / "s" / "depth" / "000003.png"), cv2.IMREAD_UNCHANGED)
+    np.testing.assert_array_equal(part.depth_m[0], raw.astype(np.float32) * np.float32(fmt.DEPTH_SCALE_MM / 1000.0))
+
+
+def test_an_image_of_another_size_is_named(tmp_path):
+    rec = _record(np.random.default_rng(6))
+    fmt.save_scene(tmp_path / "s", rec)
+    cv2.imwrite(str(tmp_path / "s" / "mask_visib" / "000001_000000.png"), np.zeros((10, 10), np.uint8))
+    with pytest.raises(ValueError, match=r"000001_000000.png: image has shape \(10, 10\), expected \(48, 64\)"):
+        fmt.load_scene(tmp_path / "s", scene_id=5)
+    fmt.load_scene(tmp_path / "s", scene_id=5, views=[0, 2])  # the other views still load
+    cv2.imwrite(str(tmp_path / "s" / "rgb" / "000002.png"), np.zeros((48, 63, 3), np.uint8))
+    with pytest.raises(ValueError, match=r"rgb/000002.png: image has shape \(48, 63, 3\)"):
+        fmt.load_scene(tmp_path / "s", scene_id=5, views=[0, 2])

@@ -4,10 +4,20 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from mv6d.geometry.camera import Intrinsics, in_image, look_at, project_points, round_to_pixel
+from mv6d.geometry.camera import (
+    Intrinsics,
+    backproject_pixels,
+    in_image,
+    look_at,
+    project_points,
+    round_to_pixel,
+    valid_depth_mask,
+)
 from mv6d.geometry.fusion import DepthView, FusedCloud, fuse_views, subsample_indices
+from mv6d.geometry.normals import normals_from_depth
 from mv6d.geometry.se3 import (
     compose,
+    rotate_vectors,
     invert_transform,
     make_transform,
     rotvec_to_matrix,
@@ -190,6 +200,40 @@ def test_budget_padding_and_determinism():
         assert getattr(cloud, field).tobytes() == getattr(again, field).tobytes()
     other = fuse_views(views, points_per_view=40, seed=8, with_normals=False)
     assert not np.array_equal(other.pixel_uv[~sel], cloud.pixel_uv[~sel])
+
+
+def reference_fuse(views: list[DepthView], points_per_view: int, seed: int, max_depth_m) -> dict:
+    """The straightforward algorithm: the full normal map of every view, its finite pixels,
+    the budget drawn from them, everything gathered at the drawn pixels."""
+    T_ref_world = invert_transform(views[0].T_world_cam)
+    streams = np.random.SeedSequence(seed).spawn(len(views))
+    out = {"points": [], "normals": [], "uv": [], "rgb": []}
+    for i, view in enumerate(views):
+        T_ref_cam = compose(T_ref_world, view.T_world_cam)
+        normals = normals_from_depth(view.depth, INTR)
+        flat = np.flatnonzero(valid_depth_mask(view.depth, max_depth_m) & np.isfinite(normals[..., 0]))
+        flat = flat[subsample_indices(len(flat), points_per_view, np.random.default_rng(streams[i]))]
+        uv = np.stack([flat % INTR.width, flat // INTR.width], axis=1).astype(np.int32)
+        out["points"].append(transform_points(T_ref_cam, backproject_pixels(view.depth, INTR, uv)))
+        out["normals"].append(rotate_vectors(T_ref_cam[:3, :3], normals.reshape(-1, 3)[flat]))
+        out["uv"].append(uv)
+        out["rgb"].append(view.rgb.reshape(-1, 3)[flat])
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+@pytest.mark.parametrize("max_depth_m", [None, 1.7])
+def test_budgeted_fusion_equals_the_full_normal_map_reference_bit_for_bit(max_depth_m):
+    views = make_views(POSES, rgb=True)
+    rng = np.random.default_rng(3)
+    for view in views:
+        view.depth[rng.random(INTR.shape) < 0.05] = 0.0  # holes, so some normals are undefined
+    got = fuse_views(views, points_per_view=700, seed=11, max_depth_m=max_depth_m)
+    ref = reference_fuse(views, 700, 11, max_depth_m)
+    np.testing.assert_array_equal(got.pixel_uv, ref["uv"])
+    np.testing.assert_array_equal(got.points, ref["points"].astype(np.float32))
+    np.testing.assert_array_equal(got.normals, ref["normals"].astype(np.float32))
+    np.testing.assert_array_equal(got.rgb, ref["rgb"])
+    assert np.isfinite(got.normals).all()
 
 
 def test_without_budget_keeps_every_valid_point_and_max_depth():

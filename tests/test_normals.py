@@ -5,7 +5,13 @@ import pytest
 from scipy.spatial import cKDTree
 
 from mv6d.geometry.camera import Intrinsics, backproject_depth, backproject_grid
-from mv6d.geometry.normals import estimate_normals, normals_from_depth, normals_from_grid
+from mv6d.geometry.normals import (
+    estimate_normals,
+    normals_at_pixels,
+    normals_defined,
+    normals_from_depth,
+    normals_from_grid,
+)
 
 INTR = Intrinsics(fx=150.0, fy=150.0, cx=79.5, cy=59.5, width=160, height=120)
 
@@ -122,6 +128,73 @@ def test_matches_naive_twin_on_bumpy_depth_with_holes():
     defined = np.all(np.isfinite(got), axis=-1)
     np.testing.assert_allclose(np.linalg.norm(got[defined], axis=-1), 1.0, atol=1e-6)
     assert np.all(np.einsum("nc,nc->n", got[defined], -grid[defined]) > 0)
+
+
+def awkward_depth(intr: Intrinsics, seed: int) -> np.ndarray:
+    """Bumpy depth with holes (0, NaN, negative, inf), an empty band along the top and left
+    (so the valid box is smaller than the image) and a patch of depths so tiny that the cross
+    products underflow (degenerate normals next to defined ones)."""
+    rng = np.random.default_rng(seed)
+    v, u = np.mgrid[: intr.height, : intr.width]
+    depth = 1.0 + 0.05 * np.sin(u / 3.0) * np.cos(v / 2.0) + 0.002 * rng.normal(size=u.shape)
+    depth[rng.random(u.shape) < 0.08] = 0.0
+    depth[:3] = 0.0
+    depth[:, :2] = 0.0
+    depth[4, 7], depth[10, 3], depth[12, 9] = np.nan, -1.0, np.inf
+    depth[6:12, 12:20] = 10.0 ** rng.uniform(-12.0, -10.0, size=(6, 8))
+    return depth
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_defined_mask_and_per_pixel_normals_equal_the_full_map_bit_for_bit(seed):
+    intr = Intrinsics(fx=40.0, fy=42.0, cx=11.0, cy=8.5, width=24, height=18)
+    depth = awkward_depth(intr, seed)
+    full = normals_from_depth(depth, intr)
+    defined = np.isfinite(full[..., 0])
+    patch = defined[7:11, 13:19]
+    assert patch.any() and not patch.all()  # the tiny patch has degenerate and defined normals
+    np.testing.assert_array_equal(normals_defined(depth, intr), defined)
+    # Independent twin: the defined normals are the naive pixel-by-pixel ones (off the patch,
+    # where float64 and float32 agree on which cross products vanish).
+    naive = naive_normals_from_depth(depth, intr)
+    away = defined.copy()
+    away[5:13, 11:21] = False
+    np.testing.assert_allclose(full[away], naive[away], atol=1e-5)
+    # Every pixel, border ones included, in a shuffled order with repeats.
+    v, u = np.mgrid[: intr.height, : intr.width]
+    uv = np.stack([u.ravel(), v.ravel()], axis=1)
+    uv = np.concatenate([uv, uv[:50]])[np.random.default_rng(seed).permutation(len(uv) + 50)]
+    got = normals_at_pixels(depth, intr, uv.astype(np.int32))
+    assert got.dtype == np.float32 and got.shape == (len(uv), 3)
+    np.testing.assert_array_equal(got, full[uv[:, 1], uv[:, 0]])  # NaNs in the same places
+
+
+def test_defined_mask_and_per_pixel_normals_on_empty_and_tiny_maps():
+    intr = Intrinsics(fx=40.0, fy=42.0, cx=11.0, cy=8.5, width=24, height=18)
+    assert not normals_defined(np.zeros((18, 24)), intr).any()
+    line = np.zeros((18, 24))
+    line[5, :] = 1.0  # one row of depth: no pixel has four neighbours
+    assert not normals_defined(line, intr).any()
+    assert normals_at_pixels(line, intr, np.zeros((0, 2), dtype=np.int64)).shape == (0, 3)
+    tiny = Intrinsics(fx=4.0, fy=4.0, cx=1.0, cy=0.5, width=3, height=2)
+    assert not normals_defined(np.ones((2, 3)), tiny).any()
+    assert np.isnan(normals_at_pixels(np.ones((2, 3)), tiny, [[1, 0], [1, 1]])).all()
+
+
+def test_per_pixel_normals_reject_bad_pixels():
+    depth = np.ones((INTR.height, INTR.width))
+    with pytest.raises(ValueError, match=r"pixels_uv must be an integer array of shape \(N, 2\), got float64"):
+        normals_at_pixels(depth, INTR, np.zeros((4, 2)))
+    with pytest.raises(ValueError, match=r"pixels_uv must be an integer array of shape \(N, 2\), got int64 \(4, 3\)"):
+        normals_at_pixels(depth, INTR, np.zeros((4, 3), dtype=np.int64))
+    with pytest.raises(ValueError, match=r"pixels_uv must lie inside the 160 x 120 image, got u in \[0, 160\]"):
+        normals_at_pixels(depth, INTR, [[0, 0], [160, 5]])
+    with pytest.raises(ValueError, match="must lie inside"):
+        normals_at_pixels(depth, INTR, [[0, -1]])
+    with pytest.raises(ValueError, match=r"depth_m must have shape \(height, width\)"):
+        normals_defined(np.ones((3, 3)), INTR)
+    with pytest.raises(ValueError, match="depth_m must be floating point metres"):
+        normals_at_pixels(np.ones((INTR.height, INTR.width), dtype=np.uint16), INTR, [[1, 1]])
 
 
 def test_grid_input_validation_and_tiny_images():

@@ -234,6 +234,26 @@ def test_set_abstraction_shapes_and_centroids() -> None:
         SetAbstractionMSG(6, cfg, "grid")
 
 
+def test_normalized_set_abstraction_is_scale_invariant() -> None:
+    """With offsets divided by the radius, a cloud scaled by s with radii scaled by s gives the
+    same features (same balls, same normalised offsets); without it the features change."""
+    torch.manual_seed(0)
+    cfg = SetAbstractionConfig(0.25, (0.1, 0.3), (4, 8), ((8, 16), (8, 12)))
+    scaled_cfg = SetAbstractionConfig(0.25, (0.25, 0.75), (4, 8), ((8, 16), (8, 12)))
+    xyz, feats = _cloud(2, 100), torch.randn(2, 6, 100)
+    for normalize in (True, False):
+        sa = SetAbstractionMSG(6, cfg, "fps", normalize_xyz=normalize).eval()
+        sa_scaled = SetAbstractionMSG(6, scaled_cfg, "fps", normalize_xyz=normalize).eval()
+        sa_scaled.load_state_dict(sa.state_dict())
+        with torch.no_grad():
+            _, a = sa(xyz, feats)
+            _, b = sa_scaled(xyz * 2.5, feats)
+        if normalize:
+            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+        else:
+            assert (a - b).abs().max() > 1e-3
+
+
 def test_feature_propagation_shape() -> None:
     fp = FeaturePropagation(16, 6, (12, 10))
     out = fp(_cloud(2, 40), _cloud(2, 10, seed=1), torch.randn(2, 6, 40), torch.randn(2, 16, 10))

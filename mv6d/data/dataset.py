@@ -270,6 +270,15 @@ def _check_view_list(view_list: Sequence[int], num_views: int, where: str) -> tu
     return views
 
 
+def _images_tensor(rgb: np.ndarray) -> torch.Tensor:
+    """``(V, H, W, 3)`` uint8 images as a contiguous ``(V, 3, H, W)`` float32 tensor in 0..1.
+
+    One strided copy converts and transposes at once, then an in-place division scales.
+    """
+    images = torch.empty((rgb.shape[0], 3, *rgb.shape[1:3]), dtype=torch.float32)
+    return images.copy_(torch.from_numpy(rgb).permute(0, 3, 1, 2)).div_(255.0)
+
+
 def build_sample(
     scene: SceneRecord,
     view_list: Sequence[int],
@@ -336,7 +345,8 @@ def build_sample(
     K = len(scene.obj_ids)
     instance = np.full(len(points), -1, dtype=np.int64)
     if K:
-        hits = scene.masks_visib[idx].transpose(0, 2, 3, 1)[cloud.view_index, v, u]  # (N, K)
+        # Gathered straight from the scene's masks: no copy of the (V, K, H, W) mask stack.
+        hits = scene.masks_visib[np.asarray(idx)[cloud.view_index], :, v, u]  # (N, K)
         on_object = hits.any(axis=1)
         instance[on_object] = np.argmax(hits[on_object], axis=1)
     fg = instance >= 0
@@ -354,7 +364,7 @@ def build_sample(
     offsets[fg] = (kp_ref[instance[fg]] - points[fg, None, :].astype(np.float64)).astype(np.float32)
     visible = np.bincount(instance[fg], minlength=K) > 0
 
-    images = torch.from_numpy(np.ascontiguousarray(rgb.transpose(0, 3, 1, 2))).float().div_(255.0)
+    images = _images_tensor(rgb)
     return MultiViewSample(
         points=torch.from_numpy(points),
         rgb_points=torch.from_numpy(cloud.rgb).float().div_(255.0),

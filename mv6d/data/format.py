@@ -150,6 +150,13 @@ def _read_png(path: Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
     return image
 
 
+def _check_image_shape(image: np.ndarray, shape: tuple[int, ...], path: Path) -> np.ndarray:
+    """``image`` if its array shape is ``shape``; else a ValueError naming ``path``."""
+    if image.shape != shape:
+        raise ValueError(f"{path}: image has shape {image.shape}, expected {shape} like the scene's first image")
+    return image
+
+
 def mask_bboxes(masks: np.ndarray) -> np.ndarray:
     """BOP boxes [x, y, w, h] (pixels, inclusive extent) of boolean masks; [-1, -1, -1, -1] if empty.
 
@@ -282,19 +289,27 @@ def load_scene(
     first = cameras[ims[0]]
     if "cam_R_w2c" not in first:
         raise ValueError(f"{scene_path}: scene_camera.json has no cam_R_w2c/cam_t_w2c (world camera poses)")
-    rgb0 = _read_png(scene_path / "rgb" / f"{ims[0]:06d}.png")
-    height, width = rgb0.shape[:2]
-    intrinsics = Intrinsics.from_K(np.asarray(first["cam_K"], dtype=np.float64).reshape(3, 3), width, height)
-
-    rgb, depth, T_world_cam, T_nominal, masks_visib, masks_full = [], [], [], [], [], []
-    has_nominal = "cam_R_w2c_nominal" in first
     obj_ids = np.array([g["obj_id"] for g in gts[ims[0]]], dtype=np.int64)
+    has_nominal = "cam_R_w2c_nominal" in first
+    T_world_cam, T_nominal = [], []
     T_world_obj = None
-    for im in ims:
+    # The first image gives the size (decoded once); every image then goes straight into its
+    # slot of preallocated arrays, so nothing is stacked or copied afterwards.
+    for k, im in enumerate(ims):
         cam = cameras[im]
-        rgb.append(cv2.cvtColor(_read_png(scene_path / "rgb" / f"{im:06d}.png", cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB))
-        depth_raw = _read_png(scene_path / "depth" / f"{im:06d}.png")
-        depth.append(depth_raw.astype(np.float32) * np.float32(cam["depth_scale"] / 1000.0))
+        bgr = _read_png(scene_path / "rgb" / f"{im:06d}.png", cv2.IMREAD_COLOR)
+        if k == 0:
+            height, width = bgr.shape[:2]
+            V, K = len(ims), len(obj_ids)
+            rgb = np.empty((V, height, width, 3), dtype=np.uint8)
+            depth = np.empty((V, height, width), dtype=np.float32)
+            masks_visib = np.empty((V, K, height, width), dtype=bool)
+            masks_full = np.empty((V, K, height, width), dtype=bool) if with_full_masks else None
+        _check_image_shape(bgr, (height, width, 3), scene_path / "rgb" / f"{im:06d}.png")
+        cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB, dst=rgb[k])
+        depth_path = scene_path / "depth" / f"{im:06d}.png"
+        depth_raw = _check_image_shape(_read_png(depth_path), (height, width), depth_path)
+        np.multiply(depth_raw, np.float32(cam["depth_scale"] / 1000.0), out=depth[k], dtype=np.float32)
         T_cam_world = _pose_from_mm(cam["cam_R_w2c"], cam["cam_t_w2c"])
         T_world_cam.append(invert_transform(T_cam_world))
         if has_nominal:
@@ -304,29 +319,26 @@ def load_scene(
             T_world_obj = np.stack(
                 [T_world_cam[-1] @ _pose_from_mm(g["cam_R_m2c"], g["cam_t_m2c"]) for g in gts[im]]
             )
-        masks_visib.append(
-            [_read_png(scene_path / "mask_visib" / f"{im:06d}_{gt:06d}.png") > 0 for gt in range(len(obj_ids))]
-        )
-        if with_full_masks:
-            masks_full.append(
-                [_read_png(scene_path / "mask" / f"{im:06d}_{gt:06d}.png") > 0 for gt in range(len(obj_ids))]
-            )
-        else:
-            masks_full.append(masks_visib[-1])
+        for kind, masks in (("mask_visib", masks_visib), ("mask", masks_full)):
+            if masks is None:
+                continue
+            for gt in range(K):
+                mask_path = scene_path / kind / f"{im:06d}_{gt:06d}.png"
+                mask = _check_image_shape(_read_png(mask_path), (height, width), mask_path)
+                np.greater(mask, 0, out=masks[k, gt])
     if scene_id is None:
         scene_id = int(scene_path.name)
-    mask_shape = (len(ims), len(obj_ids), height, width)
     return SceneRecord(
         scene_id=scene_id,
-        intrinsics=intrinsics,
-        rgb=np.stack(rgb),
-        depth_m=np.stack(depth),
+        intrinsics=Intrinsics.from_K(np.asarray(first["cam_K"], dtype=np.float64).reshape(3, 3), width, height),
+        rgb=rgb,
+        depth_m=depth,
         T_world_cam=np.stack(T_world_cam),
         T_world_cam_nominal=np.stack(T_nominal) if has_nominal else None,
         obj_ids=obj_ids,
         T_world_obj=T_world_obj if T_world_obj is not None else np.zeros((0, 4, 4)),
-        masks_visib=np.array(masks_visib, dtype=bool).reshape(mask_shape),
-        masks_full=np.array(masks_full, dtype=bool).reshape(mask_shape),
+        masks_visib=masks_visib,
+        masks_full=masks_full if with_full_masks else masks_visib.copy(),
     )
 
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mv6d.geometry.camera import Intrinsics, backproject_pixels, depth_to_metres, valid_depth_mask
-from mv6d.geometry.normals import normals_from_depth
+from mv6d.geometry.normals import normals_at_pixels, normals_defined, normals_from_depth
 from mv6d.geometry.se3 import (
     compose,
     invert_transform,
@@ -199,7 +199,9 @@ def fuse_views(
     fewer are available, see ``subsample_indices``); move points and normals into the reference
     frame with ``T_ref_cam[i] = inv(T_world_cam[0]) @ T_world_cam[i]``. Views are concatenated
     in list order. View ``i`` samples from its own random stream derived from ``(seed, i)``, so
-    the result is byte-identical for the same inputs and seed.
+    the result is byte-identical for the same inputs and seed. With a budget, only the kept
+    pixels' normals are computed (``normals_defined`` then ``normals_at_pixels``), which gives
+    the same bits as the full ``normals_from_depth`` map.
 
     Args:
         views: ``V >= 1`` views; all or none of them carry ``rgb``.
@@ -233,9 +235,14 @@ def fuse_views(
     for i, (view, (depth_m, _)) in enumerate(zip(views, checked)):
         # Choose pixels on the image first, so that only the kept ones are back-projected.
         keep = valid_depth_mask(depth_m, max_depth_m)
-        if with_normals:
+        normals_img = None
+        if with_normals and points_per_view is None:
+            # Every kept pixel needs its normal: one pass over the whole map is cheapest.
             normals_img = normals_from_depth(depth_m, view.intrinsics)
             keep &= np.isfinite(normals_img[..., 0])  # a NaN normal is NaN in every component
+        elif with_normals:
+            # A budget keeps a few pixels: decide which have a normal, compute only theirs.
+            keep &= normals_defined(depth_m, view.intrinsics)
         flat = np.flatnonzero(keep)
         if points_per_view is not None:
             if len(flat) == 0:
@@ -253,7 +260,10 @@ def fuse_views(
         parts["view"].append(np.full(len(flat), i, dtype=np.int64))
         parts["uv"].append(uv)
         if with_normals:
-            normals = normals_img.reshape(-1, 3)[flat]
+            if normals_img is not None:
+                normals = normals_img.reshape(-1, 3)[flat]
+            else:
+                normals = normals_at_pixels(depth_m, view.intrinsics, uv)
             parts["normals"].append(rotate_vectors(T_ref_cam[i, :3, :3], normals))
         if view.rgb is not None:
             parts["rgb"].append(np.asarray(view.rgb).reshape(-1, 3)[flat])

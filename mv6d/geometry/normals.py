@@ -11,7 +11,58 @@ import numpy as np
 
 from mv6d.geometry.camera import Intrinsics, _check_depth_m, _ray_grids, valid_depth_mask
 
-__all__ = ["normals_from_depth", "normals_from_grid", "estimate_normals"]
+__all__ = [
+    "normals_from_depth",
+    "normals_defined",
+    "normals_at_pixels",
+    "normals_from_grid",
+    "estimate_normals",
+]
+
+
+def _cross_terms(
+    du: tuple[np.ndarray, np.ndarray, np.ndarray],
+    dv: tuple[np.ndarray, np.ndarray, np.ndarray],
+    p: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Unnormalised normal ``n = dv x du``, orientation test and squared length, per element.
+
+    Every array has one common shape; the full-image and the per-pixel paths both go through
+    here, so they do the same float operations in the same order and agree bit for bit.
+
+    Args:
+        du: x, y, z components of the difference along +u (image right), metres.
+        dv: x, y, z components of the difference along +v (image down), metres.
+        p: x, y, z components of the point itself, metres.
+
+    Returns:
+        ``(nx, ny, nz, facing, sumsq)``: ``facing = dot(n, -p)`` and ``sumsq = |n|^2``; NaN
+        wherever an input is NaN.
+    """
+    dux, duy, duz = du
+    dvx, dvy, dvz = dv
+    nx = dvy * duz - dvz * duy
+    ny = dvz * dux - dvx * duz
+    nz = dvx * duy - dvy * dux
+    facing = -(nx * p[0] + ny * p[1] + nz * p[2])
+    sumsq = nx * nx + ny * ny + nz * nz
+    return nx, ny, nz, facing, sumsq
+
+
+def _defined(facing: np.ndarray, sumsq: np.ndarray) -> np.ndarray:
+    """Where a normal exists: no missing input, and neither degenerate (collinear neighbours,
+    ``sumsq == 0``) nor seen exactly edge-on (``facing == 0``)."""
+    return np.isfinite(facing) & (sumsq > 0) & (facing != 0)
+
+
+def _unit_scale(facing: np.ndarray, sumsq: np.ndarray) -> np.ndarray:
+    """Signed ``1 / |n|`` that normalises ``n`` and turns it towards the camera; NaN where
+    ``_defined`` is False."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        norm = np.sqrt(sumsq)
+        scale = np.where(_defined(facing, sumsq), 1.0 / norm, np.nan).astype(sumsq.dtype, copy=False)
+    np.negative(scale, out=scale, where=facing < 0)  # flip normals that face away
+    return scale
 
 
 def _normals_from_planes(X: np.ndarray, Y: np.ndarray, Z: np.ndarray) -> np.ndarray:
@@ -25,20 +76,10 @@ def _normals_from_planes(X: np.ndarray, Y: np.ndarray, Z: np.ndarray) -> np.ndar
     if H < 3 or W < 3:
         return normals
     inner = (slice(1, -1), slice(1, -1))
-    # Differences along +u (image right) and +v (image down).
-    dux, duy, duz = (A[1:-1, 2:] - A[1:-1, :-2] for A in (X, Y, Z))
-    dvx, dvy, dvz = (A[2:, 1:-1] - A[:-2, 1:-1] for A in (X, Y, Z))
-    nx = dvy * duz - dvz * duy  # n = d_v x d_u
-    ny = dvz * dux - dvx * duz
-    nz = dvx * duy - dvy * dux
-    # Orientation test dot(n, -p); NaN wherever the pixel or a neighbour is missing.
-    facing = -(nx * X[inner] + ny * Y[inner] + nz * Z[inner])
-    norm = np.sqrt(nx * nx + ny * ny + nz * nz)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        # Degenerate where the cross product vanishes or the surface is seen edge-on.
-        ok = np.isfinite(facing) & (norm > 0) & (facing != 0)
-        scale = np.where(ok, 1.0 / norm, np.nan).astype(Z.dtype, copy=False)
-    np.negative(scale, out=scale, where=facing < 0)  # flip normals that face away
+    du = tuple(A[1:-1, 2:] - A[1:-1, :-2] for A in (X, Y, Z))
+    dv = tuple(A[2:, 1:-1] - A[:-2, 1:-1] for A in (X, Y, Z))
+    nx, ny, nz, facing, sumsq = _cross_terms(du, dv, (X[inner], Y[inner], Z[inner]))
+    scale = _unit_scale(facing, sumsq)
     for c, n in enumerate((nx, ny, nz)):
         normals[1:-1, 1:-1, c] = n * scale
     return normals
@@ -85,6 +126,91 @@ def normals_from_depth(depth_m: Any, intrinsics: Intrinsics) -> np.ndarray:
     Z = np.where(valid_depth_mask(depth_m), depth_m, np.nan).astype(np.float32)
     x_over_z, y_over_z = (a.astype(np.float32) for a in _ray_grids(intrinsics))
     return _normals_from_planes(x_over_z[None, :] * Z, y_over_z[:, None] * Z, Z)
+
+
+def normals_defined(depth_m: Any, intrinsics: Intrinsics) -> np.ndarray:
+    """Where ``normals_from_depth`` gives a normal, without normalising or storing any.
+
+    Equal to ``np.isfinite(normals_from_depth(depth_m, intrinsics)[..., 0])`` bit for bit (the
+    same float32 cross products decide it), about twice as fast: the work is limited to the
+    bounding box of the valid depth, and no ``(H, W, 3)`` image is built. Loaders that keep a
+    few of the pixels then compute their normals with ``normals_at_pixels``.
+
+    Args:
+        depth_m: ``(H, W)`` floating-point depth, metres, matching ``intrinsics``; 0, negative,
+            NaN and inf mark missing depth.
+        intrinsics: the camera.
+
+    Returns:
+        ``(H, W)`` bool: the pixel and its four neighbours have depth and the normal is not
+        degenerate; False on the image border.
+    """
+    depth_m = _check_depth_m(depth_m, intrinsics, "depth_m")
+    valid = valid_depth_mask(depth_m)
+    defined = np.zeros(valid.shape, dtype=bool)
+    rows, cols = np.flatnonzero(valid.any(axis=1)), np.flatnonzero(valid.any(axis=0))
+    if len(rows) < 3 or len(cols) < 3 or rows[-1] - rows[0] < 2 or cols[-1] - cols[0] < 2:
+        return defined  # no pixel with depth on all four sides
+    # Outside the box every pixel lacks depth, so a box-border pixel lacks a neighbour, as an
+    # image-border one does: the box interior holds every defined normal.
+    box = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+    Z = np.where(valid[box], depth_m[box], np.nan).astype(np.float32)
+    x_over_z, y_over_z = (a.astype(np.float32) for a in _ray_grids(intrinsics))
+    X, Y = x_over_z[None, box[1]] * Z, y_over_z[box[0], None] * Z
+    inner = (slice(1, -1), slice(1, -1))
+    du = tuple(A[1:-1, 2:] - A[1:-1, :-2] for A in (X, Y, Z))
+    dv = tuple(A[2:, 1:-1] - A[:-2, 1:-1] for A in (X, Y, Z))
+    _, _, _, facing, sumsq = _cross_terms(du, dv, (X[inner], Y[inner], Z[inner]))
+    with np.errstate(invalid="ignore"):
+        defined[rows[0] + 1 : rows[-1], cols[0] + 1 : cols[-1]] = _defined(facing, sumsq)
+    return defined
+
+
+def normals_at_pixels(depth_m: Any, intrinsics: Intrinsics, pixels_uv: Any) -> np.ndarray:
+    """``normals_from_depth`` at chosen pixels only, from each pixel's four neighbours.
+
+    Bit for bit ``normals_from_depth(depth_m, intrinsics)[v, u]``: the same float32 operations
+    on the same values, but only on ``5 N`` depth samples instead of the whole map.
+
+    Args:
+        depth_m: ``(H, W)`` floating-point depth, metres, matching ``intrinsics``; 0, negative,
+            NaN and inf mark missing depth.
+        intrinsics: the camera.
+        pixels_uv: ``(N, 2)`` integer pixels ``(u, v) = (column, row)`` inside the image.
+
+    Returns:
+        ``(N, 3)`` float32 unit normals oriented towards the camera; NaN rows where
+        ``normals_defined`` is False.
+    """
+    depth_m = _check_depth_m(depth_m, intrinsics, "depth_m")
+    uv = np.asarray(pixels_uv)
+    if uv.ndim != 2 or uv.shape[1] != 2 or not np.issubdtype(uv.dtype, np.integer):
+        raise ValueError(f"pixels_uv must be an integer array of shape (N, 2), got {uv.dtype} {uv.shape}")
+    H, W = depth_m.shape
+    u, v = uv[:, 0].astype(np.int64), uv[:, 1].astype(np.int64)
+    if len(uv) and (u.min() < 0 or v.min() < 0 or u.max() >= W or v.max() >= H):
+        raise ValueError(
+            f"pixels_uv must lie inside the {W} x {H} image, got u in [{u.min()}, {u.max()}] "
+            f"and v in [{v.min()}, {v.max()}]"
+        )
+    x_over_z, y_over_z = (a.astype(np.float32) for a in _ray_grids(intrinsics))
+
+    def point(dv: int, du: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # Clipped so that border pixels index inside the image; their normal is blanked below.
+        rr, cc = np.clip(v + dv, 0, H - 1), np.clip(u + du, 0, W - 1)
+        z = depth_m[rr, cc]
+        with np.errstate(invalid="ignore"):
+            z = np.where(np.isfinite(z) & (z > 0), z, np.nan).astype(np.float32)
+        return x_over_z[cc] * z, y_over_z[rr] * z, z
+
+    left, right, up, down = point(0, -1), point(0, 1), point(-1, 0), point(1, 0)
+    du = tuple(a - b for a, b in zip(right, left))
+    dv = tuple(a - b for a, b in zip(down, up))
+    nx, ny, nz, facing, sumsq = _cross_terms(du, dv, point(0, 0))
+    scale = _unit_scale(facing, sumsq)
+    normals = np.stack([nx * scale, ny * scale, nz * scale], axis=1)
+    normals[(u == 0) | (v == 0) | (u == W - 1) | (v == H - 1)] = np.nan
+    return normals
 
 
 def estimate_normals(points: Any, viewpoint: Any, k: int = 30) -> np.ndarray:

@@ -122,7 +122,9 @@ class MV6DNet(nn.Module):
             out_channels=cfg.rgb_feature_width,
             dropout=cfg.psp_dropout,
         )
-        self.pointnet = PointNet2MSG(POINT_FEATURE_CHANNELS, cfg.sa_levels, cfg.fp_mlps, cfg.sampling)
+        self.pointnet = PointNet2MSG(
+            POINT_FEATURE_CHANNELS, cfg.sa_levels, cfg.fp_mlps, cfg.sampling, normalize_xyz=cfg.normalize_xyz
+        )
         self.fusion = DenseFusion(
             cfg.rgb_feature_width,
             self.pointnet.out_channels,

@@ -393,22 +393,27 @@ class SetAbstractionMSG(nn.Module):
     """Set abstraction with multi-scale grouping: sample centroids, group balls, PointNet each.
 
     Each scale groups ``nsample`` neighbours per centroid (:func:`ball_query`), takes their
-    coordinates relative to the centroid (metres, not normalised) concatenated with their
+    coordinates relative to the centroid (metres, or divided by the radius with
+    ``normalize_xyz``) concatenated with their
     features, applies a shared MLP and max-pools over the group.
     """
 
-    def __init__(self, in_channels: int, cfg: SetAbstractionConfig, sampling: str = "fps") -> None:
+    def __init__(
+        self, in_channels: int, cfg: SetAbstractionConfig, sampling: str = "fps", normalize_xyz: bool = False
+    ) -> None:
         """
         Args:
             in_channels: feature channels per input point (0 for none; xyz is always added).
             cfg: centroid fraction, radii, group sizes and MLP widths.
             sampling: ``"fps"`` or ``"random"``.
+            normalize_xyz: divide the centroid-relative coordinates by the ball radius.
         """
         super().__init__()
         if sampling not in ("fps", "random"):
             raise ValueError(f"sampling must be 'fps' or 'random', got {sampling!r}")
         self.cfg = cfg
         self.sampling = sampling
+        self.normalize_xyz = bool(normalize_xyz)
         self.in_channels = in_channels
         self.mlps = nn.ModuleList(SharedMLP(in_channels + 3, widths, dims=2) for widths in cfg.mlps)
         self.out_channels = cfg.out_channels
@@ -447,8 +452,10 @@ class SetAbstractionMSG(nn.Module):
         xyz_t = xyz.transpose(1, 2)
         centre = new_xyz.transpose(1, 2)[..., None]  # (B, 3, M, 1)
         pooled = []
-        for idx, mlp in zip(groups, self.mlps):
+        for idx, mlp, radius in zip(groups, self.mlps, self.cfg.radii_m):
             grouped = group_points(xyz_t, idx) - centre  # (B, 3, M, K)
+            if self.normalize_xyz:
+                grouped = grouped / radius
             if features is not None:
                 grouped = torch.cat([grouped, group_points(features, idx)], dim=1)
             pooled.append(mlp(grouped).amax(dim=-1))
@@ -505,6 +512,7 @@ class PointNet2MSG(nn.Module):
         sa_levels: Sequence[SetAbstractionConfig],
         fp_mlps: Sequence[Sequence[int]],
         sampling: str = "fps",
+        normalize_xyz: bool = False,
     ) -> None:
         """
         Args:
@@ -512,6 +520,7 @@ class PointNet2MSG(nn.Module):
             sa_levels: set-abstraction levels, fine to coarse.
             fp_mlps: ``fp_mlps[i]`` brings features back to level ``i`` (0: the input points).
             sampling: centroid sampling, ``"fps"`` or ``"random"``.
+            normalize_xyz: divide grouped offsets by the ball radius (``SetAbstractionMSG``).
         """
         super().__init__()
         if len(fp_mlps) != len(sa_levels) or not sa_levels:
@@ -522,7 +531,7 @@ class PointNet2MSG(nn.Module):
         self.sa = nn.ModuleList()
         level_channels = [in_channels]
         for cfg in sa_levels:
-            self.sa.append(SetAbstractionMSG(level_channels[-1], cfg, sampling))
+            self.sa.append(SetAbstractionMSG(level_channels[-1], cfg, sampling, normalize_xyz))
             level_channels.append(cfg.out_channels)
         known = level_channels[-1]
         fp_modules = []
