@@ -1,26 +1,17 @@
-"""Start the MV6D workbench: ``python launch.py --scene 42``.
+"""Start the MV6D workbench: ``python launch.py --scene 42``, then open the printed URL.
 
-The browser workbench (viser) is built in a later issue; until it exists this script says so and
-exits with status 2 instead of pretending to run.
+``python launch.py --help`` lists the options; ``--export out.png`` renders offscreen and exits.
+The logic lives in ``workbench/launcher.py``.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
+from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # run from anywhere, installed or not
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description="MV6D workbench (browser app, viser).")
-    parser.add_argument("--scene", type=int, default=42, help="scene id to load")
-    parser.parse_args(argv)
-    print(
-        "The MV6D workbench is not built yet (planned: workbench/, issue 6). "
-        "What works today: `mv6d --help` and `make bench`.",
-        file=sys.stderr,
-    )
-    return 2
-
+from workbench.launcher import main  # noqa: E402
 
 if __name__ == "__main__":
     raise SystemExit(main())

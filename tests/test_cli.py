@@ -1,23 +1,20 @@
-"""The console entry points: ``mv6d --help`` lists the sub-commands; launch.py does not pretend."""
+"""The ``mv6d`` console entry point: ``mv6d --help`` lists the sub-commands (launch.py: test_launch.py)."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 
 from mv6d.cli.keypoints import keypoints
 from mv6d.data.contact_sheet import mask_overlay
 
-REPO = Path(__file__).resolve().parents[1]
-
 
 def test_mv6d_help_lists_subcommands():
     out = subprocess.run([sys.executable, "-m", "mv6d", "--help"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
-    for name in ("doctor", "generate", "keypoints", "show-scene"):
+    for name in ("doctor", "eval", "generate", "keypoints", "show-scene", "train"):
         assert name in out.stdout
 
 
@@ -43,12 +40,6 @@ def test_keypoints_command_writes_json(tmp_path):
     assert kps.shape == (9, 3)
     np.testing.assert_allclose(kps[-1], 0.0, atol=1e-9)  # centre last
     assert np.abs(kps[:-1]).max() <= 0.05 + 1e-9  # metres, inside the box
-
-
-def test_launch_says_workbench_is_missing():
-    out = subprocess.run([sys.executable, str(REPO / "launch.py"), "--scene", "42"], capture_output=True, text=True, timeout=60)
-    assert out.returncode == 2
-    assert "not built yet" in out.stderr
 
 
 def test_mask_overlay_colours_only_masked_pixels():

@@ -1,0 +1,94 @@
+"""launch.py: user errors exit 2 with one line; the cache folder; offscreen export end to end."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from workbench.launcher import LaunchError, cache_dir, parse_views
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _launch(*args: str, env: dict[str, str] | None = None, timeout: float = 120) -> subprocess.CompletedProcess:
+    full_env = dict(os.environ, OMP_NUM_THREADS="1", **(env or {}))
+    return subprocess.run(
+        [sys.executable, str(REPO / "launch.py"), *args], capture_output=True, text=True, timeout=timeout, env=full_env
+    )
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--scene", "-3"], "--scene must be >= 0, got -3"),
+        (["--scene", "100000"], "scene 100000 is out of range"),
+        (["--data", "/nonexistent/mv6d-data"], "no dataset folder /nonexistent/mv6d-data"),
+        (["--views", "0,x"], "--views must be comma-separated camera indices"),
+        (["--perturb-mm", "-5"], "--perturb-mm must be a finite number >= 0"),
+    ],
+)
+def test_user_errors_are_one_line_and_exit_2(tmp_path, args, message):
+    out = _launch(*args, "--port", "0", env={"MV6D_CACHE": str(tmp_path)})
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_bad_checkpoint_and_empty_dataset(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    (tmp_path / "empty").mkdir()
+    out = _launch("--checkpoint", str(bad), env={"MV6D_CACHE": str(tmp_path)})
+    assert out.returncode == 2 and "bad checkpoint" in out.stderr and "Traceback" not in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
+    out = _launch("--data", str(tmp_path / "empty"))
+    assert out.returncode == 2 and "holds no complete scene" in out.stderr
+
+
+def test_cache_dir_precedence(monkeypatch, tmp_path):
+    monkeypatch.setenv("MV6D_CACHE", str(tmp_path / "a"))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "x"))
+    assert cache_dir() == tmp_path / "a"
+    monkeypatch.delenv("MV6D_CACHE")
+    assert cache_dir() == tmp_path / "x" / "mv6d"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert cache_dir() == tmp_path / "home" / ".cache" / "mv6d"
+
+
+def test_parse_views():
+    assert parse_views("2,0,1") == (2, 0, 1)
+    assert parse_views(None) is None
+    for bad in ("", "1,1", "-1", "a"):
+        with pytest.raises(LaunchError, match="--views"):
+            parse_views(bad)
+
+
+def test_export_generates_the_scene_once_and_draws_the_objects(tmp_path):
+    png = tmp_path / "out.png"
+    env = {"MV6D_CACHE": str(tmp_path / "cache")}
+    out = _launch("--scene", "2", "--views", "1,0", "--export", str(png), env=env, timeout=240)
+    assert out.returncode == 0, out.stderr
+    assert "generating scene 2" in out.stderr and png.is_file()
+    scene_root = tmp_path / "cache" / "mv-ycb-movingcam"
+    from mv6d.data.format import load_scene, scene_dir
+
+    scene = load_scene(scene_dir(scene_root, 2), scene_id=2, views=[1])
+    image = cv2.imread(str(png), cv2.IMREAD_COLOR)[:, :, ::-1]
+    H, W = scene.rgb.shape[1:3]
+    assert image.shape[0] > H and image.shape[1] >= W  # the view plus a title band (and a legend)
+    # Somewhere the overlay differs from the raw RGB of the reference view (view 1): the view sits
+    # below the title band, so compare the bottom H rows of the first W columns.
+    view = image[image.shape[0] - H :, :W].astype(int)
+    assert np.abs(view - scene.rgb[0].astype(int)).sum(axis=2).astype(bool).mean() > 0.005
+    # A second start finds the scene in the cache (it fails later, on purpose, on a bad view).
+    again = _launch("--scene", "2", "--views", "0,9", "--export", str(png), env=env, timeout=240)
+    assert again.returncode == 2 and "generating" not in again.stderr
+    assert "--views 0,9: scene 2 has cameras 0..3" in again.stderr

@@ -1,0 +1,321 @@
+"""The workbench without a browser: worker coalescing, layer functions, and the app's reactions."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from mv6d.data.dataset import CLASS_OBJ_IDS, label_of_obj_id
+from mv6d.geometry.se3 import quat_wxyz_to_matrix
+from workbench.layers import (
+    CLASS_COLOURS,
+    COLOUR_MODES,
+    KEYPOINT_COLOURS,
+    decimate_mesh,
+    metrics_markdown,
+    point_colours,
+    pose_to_viser,
+    raw_view_cloud,
+    vote_errors,
+    vote_segments,
+)
+from workbench.pipeline import Perturbation, ScenePipeline
+from workbench.worker import LatestWorker
+
+REPO = Path(__file__).resolve().parents[1]
+CHECKPOINT = REPO / "assets" / "checkpoints" / "mv6d_cpu_movingcam.pt"
+
+
+# -- worker ---------------------------------------------------------------------------------------
+
+
+def test_worker_runs_only_the_latest_request():
+    seen, busy = [], []
+    gate = threading.Event()
+
+    def handler(x: int) -> None:
+        if x == 0:
+            gate.wait(5)
+        seen.append(x)
+
+    worker = LatestWorker(handler, on_busy=busy.append)
+    worker.submit(0)
+    time.sleep(0.05)  # 0 is running and blocked
+    for x in range(1, 20):
+        worker.submit(x)
+    gate.set()
+    assert worker.wait_idle(5)
+    assert seen == [0, 19]
+    assert busy == [True, False]
+    assert worker.submitted == 20 and worker.completed == 2
+    worker.close()
+
+
+def test_worker_survives_a_failing_request():
+    errors, seen = [], []
+
+    def handler(x: int) -> None:
+        if x < 0:
+            raise RuntimeError("boom")
+        seen.append(x)
+
+    worker = LatestWorker(handler, on_error=errors.append)
+    worker.submit(-1)
+    assert worker.wait_idle(5)
+    worker.submit(3)
+    assert worker.wait_idle(5)
+    assert seen == [3] and [str(e) for e in errors] == ["boom"]
+    worker.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        worker.submit(1)
+
+
+# -- pure layer functions ---------------------------------------------------------------------------
+
+
+def test_decimate_mesh_keeps_the_surface():
+    sphere = trimesh.creation.icosphere(subdivisions=5, radius=0.1)  # 20480 faces
+    vertices, faces = decimate_mesh(sphere.vertices, sphere.faces, cell_m=0.01)
+    assert 100 < len(faces) < len(sphere.faces) / 4
+    radii = np.linalg.norm(vertices, axis=1)
+    assert np.all(np.abs(radii - 0.1) < 0.01 * np.sqrt(3))  # a merged vertex stays in its cell
+    assert faces.max() < len(vertices) and faces.dtype == np.uint32
+    assert len(np.unique(np.sort(faces, axis=1), axis=0)) == len(faces)  # no duplicate face
+    with pytest.raises(ValueError, match="cell_m must be a finite number > 0"):
+        decimate_mesh(sphere.vertices, sphere.faces, cell_m=0.0)
+    with pytest.raises(ValueError, match=r"faces must be an integer array of shape \(F, 3\)"):
+        decimate_mesh(sphere.vertices, sphere.faces.astype(float))
+
+
+def test_pose_to_viser_round_trip():
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    T = np.eye(4)
+    T[:3, :3] = quat_wxyz_to_matrix(q)
+    T[:3, 3] = [0.1, -0.2, 0.3]
+    wxyz, pos = pose_to_viser(T)
+    np.testing.assert_allclose(quat_wxyz_to_matrix(wxyz), T[:3, :3], atol=1e-12)
+    np.testing.assert_allclose(pos, T[:3, 3])
+    with pytest.raises(ValueError, match=r"T must have shape \(4, 4\)"):
+        pose_to_viser(np.eye(3))
+
+
+# -- with a real scene and the shipped model ----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def scene(models, renderer):
+    from mv6d.data.synth.scene import synthesize_scene
+
+    return synthesize_scene("movingcam", 5, models, renderer=renderer).to_record()
+
+
+@pytest.fixture(scope="module")
+def pipeline(models):
+    from mv6d.train.checkpoint import load_model
+    from mv6d.train.trainer import model_info
+
+    return ScenePipeline(load_model(CHECKPOINT)[0], model_info(models))
+
+
+@pytest.fixture(scope="module")
+def result(pipeline, scene):
+    pipeline.set_scene(scene)
+    return pipeline.run((0, 1, 2))
+
+
+def test_point_colours_follow_the_labels(result):
+    n = len(result.trace.points)
+    for mode in COLOUR_MODES:
+        colours = point_colours(result, mode)
+        assert colours.shape == (n, 3) and colours.dtype == np.uint8, mode
+    np.testing.assert_array_equal(point_colours(result, "predicted class"), CLASS_COLOURS[result.trace.labels])
+    np.testing.assert_array_equal(point_colours(result, "GT class"), CLASS_COLOURS[result.sample.labels.numpy()])
+    correct = result.trace.labels == result.sample.labels.numpy()
+    green = (point_colours(result, "correct / incorrect") == [40, 190, 70]).all(axis=1)
+    np.testing.assert_array_equal(green, correct)
+    with pytest.raises(ValueError, match="mode must be one of"):
+        point_colours(result, "depth")
+
+
+def test_vote_errors_against_brute_force(result):
+    trace, sample = result.trace, result.sample
+    errors = vote_errors(trace, sample)
+    labels_gt = sample.labels.numpy()
+    kp_target = trace.points[:, None, :] + sample.keypoint_offsets.numpy()
+    centre_target = trace.points + sample.centre_offsets.numpy()
+    checked = 0
+    for obj_id in CLASS_OBJ_IDS:
+        obj = trace.objects[obj_id]
+        c = label_of_obj_id(obj_id)
+        seg = np.flatnonzero(obj.point_mask)
+        refined = set(np.flatnonzero(obj.refined_mask).tolist())
+        for j, i in enumerate(seg):  # point by point, the slow way
+            if labels_gt[i] != c:
+                assert np.isnan(errors[i])
+                continue
+            if i in refined:
+                r = sorted(refined).index(i)
+                votes = np.vstack([obj.keypoint_votes[r], obj.centre_votes[j]])
+                targets = np.vstack([kp_target[i], centre_target[i]])
+                expected = np.linalg.norm(votes - targets, axis=1).mean()
+            else:
+                expected = np.linalg.norm(obj.centre_votes[j] - centre_target[i])
+            assert errors[i] == pytest.approx(expected, abs=1e-5)
+            checked += 1
+    assert checked > 100
+    assert np.isnan(errors[trace.labels == 0]).all()
+
+
+def test_vote_segments_start_at_points_and_end_at_votes(result):
+    trace = result.trace
+    found = [o for o in CLASS_OBJ_IDS if trace.objects[o].refined_mask.any()]
+    segments, colours = vote_segments(trace, found[:1], max_points=25)
+    obj = trace.objects[found[0]]
+    n = min(25, int(obj.refined_mask.sum()))
+    assert segments.shape == (n * 9, 2, 3) and colours.shape == (n * 9, 2, 3)
+    starts = segments[:, 0].astype(np.float64)
+    dist = np.linalg.norm(starts[:, None, :] - trace.points[obj.refined_mask][None], axis=-1).min(axis=1)
+    assert dist.max() < 1e-6  # every start is a refined point
+    ends = segments[:, 1].reshape(n, 9, 3).astype(np.float64)
+    all_votes = obj.keypoint_votes.reshape(-1, 3)
+    assert np.linalg.norm(ends[:, :8].reshape(-1, 1, 3) - all_votes[None], axis=-1).min(axis=1).max() < 1e-6
+    np.testing.assert_array_equal(colours[:9, 0], KEYPOINT_COLOURS)
+    empty, _ = vote_segments(trace, [], max_points=5)
+    assert empty.shape == (0, 2, 3)
+    with pytest.raises(ValueError, match="max_points must be an int >= 1"):
+        vote_segments(trace, found, max_points=0)
+
+
+def test_raw_cloud_lies_on_the_objects(scene):
+    points, colours = raw_view_cloud(scene, 1, max_points=5000)
+    assert len(points) <= 5000 and colours.shape == points.shape
+    # Back to the camera and through the intrinsics: the points must land on their own depth.
+    from mv6d.geometry.se3 import invert_transform, transform_points
+
+    cam = transform_points(invert_transform(scene.T_world_cam[1]), points.astype(np.float64))
+    K = scene.intrinsics
+    u = np.round(K.fx * cam[:, 0] / cam[:, 2] + K.cx).astype(int)
+    v = np.round(K.fy * cam[:, 1] / cam[:, 2] + K.cy).astype(int)
+    np.testing.assert_allclose(scene.depth_m[1][v, u], cam[:, 2], atol=1e-4)
+    with pytest.raises(ValueError, match="view must be in 0..3"):
+        raw_view_cloud(scene, 4)
+
+
+def test_metrics_markdown_lists_every_object(result):
+    text = metrics_markdown(result)
+    for r in result.results:
+        assert r.name in text
+        if np.isfinite(r.errors.add_m):
+            assert f"{r.errors.add_m * 1000:.1f}" in text
+    assert "Summary" in text and "Timings (ms)" in text and "Perturbation: none" in text
+
+
+# -- the app on a real viser server (no browser) ------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def server_app(scene, pipeline, models):
+    import viser
+
+    from workbench.app import Workbench
+
+    scenes = {5: scene, 6: dataclasses.replace(scene, scene_id=6, rgb=scene.rgb[:, :, ::-1].copy())}
+    def load(scene_id: int):
+        if scene_id == 7:
+            raise OSError("scene 7 is corrupt")
+        return scenes[scene_id]
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    wb = Workbench(server, pipeline, models, load, [5, 6, 7], 5, views=(0, 1, 2))
+    assert wb.wait_ready(60)
+    yield wb
+    wb.close()
+    server.stop()
+
+
+@pytest.fixture()
+def app(server_app):
+    """The module's app, back on scene 5 with views 0, 1, 2 and no perturbation."""
+    wb = server_app
+    wb.reset_perturbation()
+    wb.go_to(5, views=(0, 1, 2))
+    assert wb.wait_idle(30)
+    return wb
+
+
+def test_view_toggle_reruns_and_updates_metrics(app):
+    assert app.last.view_list == (0, 1, 2)
+    before, runs = app.metrics.content, app.runs
+    app._view_boxes[1].value = False  # as a browser click would
+    assert app.wait_idle(30)
+    assert app.last.view_list == (0, 2) and app.runs == runs + 1
+    assert app.metrics.content != before and "views [0, 2]" in app.metrics.content
+    # The last view cannot be unchecked: it is checked again and one run happens.
+    app._view_boxes[0].value = False
+    app._view_boxes[2].value = False
+    assert app.wait_idle(30)
+    assert app.last.view_list and all(app._view_boxes[v].value for v in app.last.view_list)
+
+
+def test_slider_moves_coalesce_and_move_the_given_frustum(app):
+    runs = app.runs
+    for value in np.linspace(1.0, 30.0, 15):
+        app.sigma_t.value = float(value)
+    assert app.wait_idle(60)
+    assert app.runs - runs < 15  # stale values were dropped
+    assert app.last.perturbation == Perturbation(30.0, 0.0, 0, None)
+    given = app._nodes["/cameras/given/view1"]
+    assert given.visible
+    assert np.linalg.norm(np.asarray(given.position) - app.scene.T_world_cam[1][:3, 3]) > 1e-3
+    app.reset_perturbation()
+    assert app.wait_idle(30)
+    assert not app.last.perturbation.active and not app._nodes["/cameras/given/view1"].visible
+
+
+def test_display_controls_redraw_without_rerunning(app):
+    runs = app.runs
+    fused = app._nodes["/clouds/fused/points"]
+    for mode in COLOUR_MODES:
+        app.colour_mode.value = mode
+        np.testing.assert_array_equal(fused.colors, point_colours(app.last, mode))
+    app.gt_style.value = "translucent"
+    gt_mesh = next(app._nodes[k] for k in app._nodes if k.startswith("/meshes/gt/"))
+    assert not gt_mesh.wireframe and gt_mesh.opacity == pytest.approx(0.35)
+    app.object_select.value = app.object_select.options[1]
+    app.layer_boxes["/votes"].value = False
+    assert not app._nodes["/votes"].visible
+    assert app.runs == runs and not app.worker.busy
+
+
+def test_scene_navigation_and_a_failing_scene(app, caplog):
+    frustum = app._nodes["/cameras/true/view0"]
+    app.step_scene(+1)
+    assert app.wait_idle(30)
+    assert app.last.scene.scene_id == 6 and app.scene_number.value == 6
+    np.testing.assert_array_equal(frustum.image, app.scene.rgb[0, ::4, ::4])
+    with caplog.at_level(logging.ERROR):
+        app.go_to(7)
+        assert app.wait_idle(30)
+    assert "scene 7 is corrupt" in caplog.text
+    assert app.last.scene.scene_id == 6  # still usable, still showing the last good scene
+    app.go_to(5, views=(2, 0), object_name=app.models[int(app.scene.obj_ids[0])].name)
+    assert app.wait_idle(30)
+    assert app.last.scene.scene_id == 5 and app.last.view_list == (2, 0)
+    assert app.object_select.value == app.models[int(app.scene.obj_ids[0])].name
+    with pytest.raises(ValueError, match="scene 99 is not available"):
+        app.go_to(99)
+
+
+def test_callback_exceptions_become_log_lines(app, caplog):
+    with caplog.at_level(logging.ERROR):
+        app.safe(lambda: 1 / 0)()
+    assert "ZeroDivisionError" in caplog.text

@@ -1,0 +1,209 @@
+"""workbench.pipeline: cached CNN maps, perturbed given poses, metrics, timings, input checks."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mv6d.geometry.se3 import invert_transform, matrix_to_rotvec, transform_points
+from mv6d.inference import InferenceConfig, run_inference
+from workbench.pipeline import Perturbation, ScenePipeline, perturbed_poses
+
+REPO = Path(__file__).resolve().parents[1]
+CHECKPOINT = REPO / "assets" / "checkpoints" / "mv6d_cpu_movingcam.pt"
+
+
+@pytest.fixture(scope="module")
+def scene(models, renderer):
+    from mv6d.data.synth.scene import synthesize_scene
+
+    return synthesize_scene("movingcam", 3, models, renderer=renderer).to_record()
+
+
+@pytest.fixture(scope="module")
+def model():
+    from mv6d.train.checkpoint import load_model
+
+    return load_model(CHECKPOINT)[0]
+
+
+@pytest.fixture(scope="module")
+def info(models):
+    from mv6d.train.trainer import model_info
+
+    return model_info(models)
+
+
+def _pipeline(model, info, scene, **kwargs) -> ScenePipeline:
+    p = ScenePipeline(model, info, **kwargs)
+    p.set_scene(scene)
+    return p
+
+
+def _count_cnn_calls(monkeypatch, model) -> list[int]:
+    calls: list[int] = []
+    original = type(model).image_features
+
+    def counting(self, images):
+        calls.append(images.shape[1])
+        return original(self, images)
+
+    monkeypatch.setattr(type(model), "image_features", counting)
+    return calls
+
+
+def test_cached_run_is_bitwise_a_fresh_run(model, info, scene):
+    pert = Perturbation(sigma_t_mm=15.0, sigma_rot_deg=1.5, seed=3)
+    warm = _pipeline(model, info, scene)
+    warm.run((0, 1, 2))
+    warm.run((2, 0), pert)
+    cached = warm.run((1, 2, 0), pert)  # every map from the cache, in another order
+    fresh = _pipeline(model, info, scene).run((1, 2, 0), pert)
+    np.testing.assert_array_equal(cached.trace.points, fresh.trace.points)
+    np.testing.assert_array_equal(cached.trace.class_probs, fresh.trace.class_probs)
+    for obj_id, obj in fresh.trace.objects.items():
+        other = cached.trace.objects[obj_id]
+        assert other.found == obj.found
+        if obj.found:
+            np.testing.assert_array_equal(other.T_ref_obj, obj.T_ref_obj)
+    assert [r.errors for r in cached.results] == [r.errors for r in fresh.results]
+
+
+def test_cached_maps_agree_with_the_uncached_network(model, info, scene):
+    result = _pipeline(model, info, scene).run((0, 1, 3))
+    # The reference: the network computing the CNN maps of all listed views itself.
+    reference = run_inference(model, result.sample, info.keypoints, info.radius_m, InferenceConfig())
+    np.testing.assert_allclose(result.trace.class_probs, reference.class_probs, atol=1e-4)
+    assert (result.trace.labels == reference.labels).mean() > 0.995
+
+
+def test_cnn_runs_only_for_views_not_seen(monkeypatch, model, info, scene):
+    calls = _count_cnn_calls(monkeypatch, model)
+    p = _pipeline(model, info, scene)
+    r = p.run((0, 1))
+    assert calls == [1, 1] and r.timings_ms["cnn"] > 0
+    p.run((0, 1), Perturbation(sigma_t_mm=20.0))
+    p.run((1, 0))
+    assert calls == [1, 1]  # a perturbation or another order: no CNN
+    p.run((1, 2))
+    assert calls == [1, 1, 1] and p.cached_views == (0, 1, 2)
+    p.set_scene(scene)
+    assert p.cached_views == ()
+    p.run((2,))
+    assert calls == [1, 1, 1, 1]
+
+
+def test_perturbation_touches_only_the_chosen_views(scene):
+    base = scene.T_world_cam
+    out = perturbed_poses(base, (0, 2, 3), Perturbation(10.0, 1.0, seed=5, views=(2,)))
+    changed = [not np.array_equal(out[c], base[c]) for c in range(scene.num_views)]
+    assert changed == [False, False, True, False]
+    out = perturbed_poses(base, (3, 1), Perturbation(10.0, 1.0, seed=5))
+    assert [not np.array_equal(out[c], base[c]) for c in range(scene.num_views)] == [False, True, False, True]
+    # A camera's noise does not depend on the other views chosen, and the seed fixes it.
+    again = perturbed_poses(base, (1, 2, 3), Perturbation(10.0, 1.0, seed=5))
+    np.testing.assert_array_equal(again[3], out[3])
+    other = perturbed_poses(base, (3,), Perturbation(10.0, 1.0, seed=6))
+    assert not np.array_equal(other[3], out[3])
+    np.testing.assert_array_equal(perturbed_poses(base, (0, 1), Perturbation(0.0, 0.0, seed=5)), base)
+
+
+def test_perturbation_has_the_requested_spread(scene):
+    T = scene.T_world_cam[:1]
+    dt, w = [], []
+    for seed in range(400):
+        out = perturbed_poses(T, (0,), Perturbation(sigma_t_mm=8.0, sigma_rot_deg=2.0, seed=seed))[0]
+        dt.append(out[:3, 3] - T[0, :3, 3])
+        w.append(matrix_to_rotvec(T[0, :3, :3].T @ out[:3, :3]))  # camera-frame rotation vector
+    # 1200 samples per quantity: the sample std is within 10% of sigma with overwhelming odds.
+    assert np.std(dt) == pytest.approx(0.008, rel=0.1)
+    assert np.std(w) == pytest.approx(math.radians(2.0), rel=0.1)
+
+
+def test_run_gives_poses_ground_truth_and_metrics(model, info, scene):
+    pert = Perturbation(sigma_t_mm=12.0, sigma_rot_deg=1.0, seed=1, views=(1,))
+    p = _pipeline(model, info, scene)
+    result = p.run((0, 1, 2), pert)
+    expected = perturbed_poses(scene.T_world_cam, (0, 1, 2), pert)[[0, 1, 2]]
+    np.testing.assert_array_equal(result.T_world_cam_given, expected)
+    # The sample was fused with the given poses: T_ref_cam = inv(G0) @ Gi.
+    np.testing.assert_allclose(
+        result.sample.T_ref_cam[1].double().numpy(), invert_transform(expected[0]) @ expected[1], atol=1e-5
+    )
+    # Ground truth stays in the TRUE reference frame, whatever the given poses.
+    T_ref_world = invert_transform(scene.T_world_cam[0])
+    for k, obj_id in enumerate(scene.obj_ids):
+        np.testing.assert_allclose(
+            result.sample.T_ref_obj[k].double().numpy(), T_ref_world @ scene.T_world_obj[k], atol=1e-5
+        )
+    visible = {int(o) for o, v in zip(result.sample.obj_ids.tolist(), result.sample.visible.tolist()) if v}
+    assert [r.obj_id for r in result.results] == sorted(visible)
+    # ADD by hand: mean distance between the model points posed by the estimate and by the GT.
+    for r in result.results:
+        est = result.trace.objects[r.obj_id].T_ref_obj
+        if est is None:
+            assert math.isinf(r.errors.add_m)
+            continue
+        k = list(result.sample.obj_ids.tolist()).index(r.obj_id)
+        gt = result.sample.T_ref_obj[k].double().numpy()
+        pts = info.points[r.obj_id]
+        add = np.linalg.norm(transform_points(est, pts) - transform_points(gt, pts), axis=1).mean()
+        assert r.errors.add_m == pytest.approx(add, rel=1e-4)
+    np.testing.assert_allclose(result.trace.T_world_ref, scene.T_world_cam[0])
+    t = result.timings_ms
+    for key in ("sample", "cnn", "network", "segmentation", "centre_voting", "keypoint_voting", "fit", "metrics", "total"):
+        assert t[key] >= 0, key
+    assert t["total"] >= sum(v for k, v in t.items() if k != "total") * 0.99
+
+
+def test_nominal_poses_are_the_base(model, info, scene):
+    nominal = perturbed_poses(scene.T_world_cam, range(scene.num_views), Perturbation(5.0, 0.5, seed=9))
+    wiggle = dataclasses.replace(scene, T_world_cam_nominal=nominal)
+    result = _pipeline(model, info, wiggle, camera_poses="nominal").run((2, 0))
+    np.testing.assert_array_equal(result.T_world_cam_given, nominal[[2, 0]])
+    true_run = _pipeline(model, info, wiggle, camera_poses="true").run((2, 0))
+    np.testing.assert_array_equal(true_run.T_world_cam_given, scene.T_world_cam[[2, 0]])
+
+
+def test_bad_inputs_are_named(model, info, scene):
+    with pytest.raises(ValueError, match="sigma_t_mm must be a finite number >= 0"):
+        Perturbation(sigma_t_mm=-1.0)
+    with pytest.raises(ValueError, match="sigma_rot_deg"):
+        Perturbation(sigma_rot_deg=float("nan"))
+    with pytest.raises(ValueError, match="seed must be an int >= 0"):
+        Perturbation(seed=-2)
+    with pytest.raises(ValueError, match="views must be None or a tuple"):
+        Perturbation(views=[0, 1])  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="camera_poses must be 'true' or 'nominal'"):
+        ScenePipeline(model, info, camera_poses="believed")
+    with pytest.raises(ValueError, match="info must be a ModelInfo"):
+        ScenePipeline(model, {})  # type: ignore[arg-type]
+    p = ScenePipeline(model, info)
+    with pytest.raises(ValueError, match="no scene set"):
+        p.run((0,))
+    p.set_scene(scene)
+    with pytest.raises(ValueError, match=r"distinct camera indices in 0\.\.3, got \(0, 4\)"):
+        p.run((0, 4))
+    with pytest.raises(ValueError, match="distinct camera indices"):
+        p.run((1, 1))
+    with pytest.raises(ValueError, match="perturbation.views must be camera indices"):
+        p.run((0,), Perturbation(1.0, views=(7,)))
+    with pytest.raises(ValueError, match="T_world_cam must have shape"):
+        perturbed_poses(np.eye(4), (0,), Perturbation(1.0))
+
+
+def test_model_outputs_are_independent_of_torch_threads(model, info, scene):
+    # The app runs the pipeline in a worker thread: the results must not depend on it.
+    import threading
+
+    p = _pipeline(model, info, scene)
+    here = p.run((0, 2))
+    box = {}
+    thread = threading.Thread(target=lambda: box.setdefault("r", p.run((0, 2))))
+    thread.start()
+    thread.join(60)
+    np.testing.assert_array_equal(box["r"].trace.class_probs, here.trace.class_probs)
