@@ -237,6 +237,14 @@ def _table_iii_all(doc: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _training_progress(checkpoint: Path) -> tuple[int, int]:
+    """(step reached, steps planned) of the checkpoint's training run."""
+    from mv6d.train.checkpoint import load_checkpoint
+
+    ckpt = load_checkpoint(REPO / checkpoint if not checkpoint.is_absolute() else checkpoint)
+    return int(ckpt["step"]), int(ckpt["train_config"]["steps"])
+
+
 def render(args: Args) -> Path:
     sys.path.insert(0, str(REPO))
     from mv6d.eval.plots import CURVES, plot_accuracy_curves
@@ -252,6 +260,7 @@ def render(args: Args) -> Path:
     if not docs:
         raise SystemExit(f"no evaluation JSON in {args.out}: run without --skip-eval first")
     checkpoints = sorted({d["checkpoint"] for d in docs.values()})
+    step, planned = _training_progress(Path(checkpoints[0]))
 
     md: list[str] = [
         "# Results: the paper's Tables I-III on this project's data\n",
@@ -263,7 +272,7 @@ def render(args: Args) -> Path:
         "## What was measured, and how it differs from the paper's setup\n",
         f"- Checkpoint `{', '.join(checkpoints)}`. The shipped one is the `cpu` preset (1.24 M parameters, "
         "1,024 points per view, half-resolution images), trained on CPU on 270 MovingCam scenes with 1-4 "
-        "views, a snapshot at step 3,300 of 5,000; the paper's network is the full-size one trained on "
+        f"views, a snapshot at step {step:,} of {planned:,}; the paper's network is the full-size one trained on "
         "8,333 scenes per dataset on GPUs.\n",
         "- **pvn3d** is not a separately trained PVN3D: it is the same checkpoint run on the reference view "
         "alone (the MovingCam model was trained with 1..4 views, so it is a single-view model too, as the "
@@ -343,14 +352,14 @@ def render(args: Args) -> Path:
         md.append("Not run.\n")
 
     md.append("## Where and why the numbers differ from the paper's\n")
-    md.append(_discussion(docs))
+    md.append(_discussion(docs, step))
     out = args.docs / "results.md"
     out.write_text("\n".join(md))
     print(f"wrote {out}")
     return out
 
 
-def _discussion(docs: dict[str, dict]) -> str:
+def _discussion(docs: dict[str, dict], step: int) -> str:
     """The comparison with the paper, every claim read off the measured numbers."""
     parts = []
     if "fixcam" in docs:
@@ -362,7 +371,8 @@ def _discussion(docs: dict[str, dict]) -> str:
             f"All our numbers are far below the paper's (FixCam mv6d: ADD(-S) AUC {m:.1f} vs 94.8, ADD-S AUC "
             f"{ms:.1f} vs 96.9, ADD(-S) < 2 cm {below:.1f}% vs 96.5%). The gap lies in the checkpoint, not "
             "the protocol (the metric code is checked against brute-force references in "
-            "`tests/test_eval_metrics.py`): a 1.24 M-parameter network, 1,024 points per view, 3,300 CPU "
+            "`tests/test_eval_metrics.py`): a 1.24 M-parameter network, 1,024 points per view, "
+            f"{step:,} CPU "
             "steps on 270 scenes, against the paper's full network trained on 8,333 scenes per dataset. "
             f"ADD-S, which forgives a wrong rotation about a symmetric-looking shape, reaches {ms:.1f}, "
             f"while ADD (= ADD(-S) here, no class is symmetric) stays at {m:.1f}: the objects are found and "
