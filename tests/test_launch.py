@@ -92,3 +92,87 @@ def test_export_generates_the_scene_once_and_draws_the_objects(tmp_path):
     again = _launch("--scene", "2", "--views", "0,9", "--export", str(png), env=env, timeout=240)
     assert again.returncode == 2 and "generating" not in again.stderr
     assert "--views 0,9: scene 2 has cameras 0..3" in again.stderr
+
+
+def test_dataset_stores_list_the_rigs_or_the_given_dataset(tmp_path, monkeypatch):
+    import json
+
+    from workbench.launcher import RIGS, dataset_stores
+
+    monkeypatch.setenv("MV6D_CACHE", str(tmp_path / "cache"))
+    stores = dataset_stores(None, "wigglecam", 42)
+    assert list(stores) == ["wigglecam", "fixcam", "movingcam"] and set(stores) == set(RIGS)
+    for rig, store in stores.items():
+        assert store.root == tmp_path / "cache" / f"mv-ycb-{rig}" and store.rig == rig
+        assert store.generate_missing and 42 in store.scene_ids
+    assert not (tmp_path / "cache").exists()  # nothing generated or created until a scene is asked for
+
+    from mv6d.data.format import scene_dir
+
+    data = tmp_path / "mine"
+    folder = scene_dir(data, 9)
+    folder.mkdir(parents=True)
+    for name in ("scene_camera.json", "scene_gt.json", "scene_gt_info.json"):
+        (folder / name).write_text("{}")  # no image announced: a complete (empty) scene on paper
+    (data / "dataset_info.json").write_text(json.dumps({"rig": "fixcam"}))
+    stores = dataset_stores(data, "movingcam", 9)
+    assert list(stores) == ["mine"] and stores["mine"].scene_ids == [9]
+    assert stores["mine"].rig == "fixcam" and not stores["mine"].generate_missing
+    with pytest.raises(LaunchError, match="scene 3 is not in"):
+        dataset_stores(data, "movingcam", 3)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--watch", "/tmp/x", "--data", "/tmp/y"], "--watch serves a folder in the browser: it cannot be combined"),
+        (["--watch", "/tmp/x", "--live"], "--watch serves a folder in the browser: it cannot be combined"),
+        (["--live", "--export", "/tmp/o.png"], "--live is for the browser app"),
+        (["--live-period", "0"], "--live-period must be a finite number of seconds > 0"),
+    ],
+)
+def test_live_flag_errors_are_one_line_and_exit_2(tmp_path, args, message):
+    out = _launch(*args, "--port", "0", env={"MV6D_CACHE": str(tmp_path)})
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], out.stderr
+
+
+def test_watch_serves_each_new_scene_of_a_folder(tmp_path, models, renderer):
+    import signal
+    import time
+
+    from mv6d.data.format import save_scene, scene_dir
+    from mv6d.data.synth.scene import synthesize_scene
+
+    watch = tmp_path / "watch"
+    env = dict(os.environ, OMP_NUM_THREADS="1", MV6D_CACHE=str(tmp_path / "cache"))
+    proc = subprocess.Popen(
+        [sys.executable, str(REPO / "launch.py"), "--watch", str(watch), "--port", "0", "--views", "0,1"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+    )  # fmt: skip
+    try:
+        record = synthesize_scene("fixcam", 9, models, renderer=renderer).to_record()
+        waiting = ""
+        while "waiting for the first complete scene" not in waiting:  # the folder is watched now
+            waiting = proc.stderr.readline()
+            assert waiting or proc.poll() is None, "launch.py ended before watching"
+        assert str(watch) in waiting
+        staging = watch / ".tmp" / "000009-test"
+        save_scene(staging, record)  # the generator's way: a hidden folder, then one rename
+        scene_dir(watch, 9).parent.mkdir(parents=True, exist_ok=True)
+        os.rename(staging, scene_dir(watch, 9))
+        deadline = time.monotonic() + 120
+        line = ""
+        while time.monotonic() < deadline and "ready" not in line:
+            line = proc.stdout.readline()
+            if not line and proc.poll() is not None:
+                break
+        assert "MV6D workbench ready: http://127.0.0.1:" in line, proc.stderr.read() if proc.poll() is not None else line
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(30) == 0
+        assert "Traceback" not in proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)

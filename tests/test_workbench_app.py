@@ -319,3 +319,87 @@ def test_callback_exceptions_become_log_lines(app, caplog):
     with caplog.at_level(logging.ERROR):
         app.safe(lambda: 1 / 0)()
     assert "ZeroDivisionError" in caplog.text
+
+
+# -- the dataset / rig selector ---------------------------------------------------------------------
+
+
+def test_rig_selector_switches_dataset_and_generates_on_demand(scene, pipeline, models, tmp_path):
+    import viser
+
+    from workbench.app import Dataset, Workbench
+    from workbench.launcher import SceneStore
+
+    fixcam = SceneStore(tmp_path / "mv-ycb-fixcam", list(range(1000)), True, "fixcam", [])
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    wb = Workbench(server, pipeline, models, lambda _: scene, [5], 5, views=(0, 1, 2, 3), dataset_name="movingcam",
+                   datasets=[Dataset("fixcam", fixcam.load, tuple(fixcam.scene_ids), fixcam.root)])  # fmt: skip
+    try:
+        assert wb.wait_ready(60) and wb.wait_idle(30)
+        assert tuple(wb.dataset_select.options) == ("movingcam", "fixcam") and len(wb._view_boxes) == 4
+        runs = wb.runs
+        wb.dataset_select.value = "fixcam"  # as a browser would
+        assert wb.wait_idle(180)  # generates FixCam scene 5 (once), then runs on it
+        assert fixcam.generated == [5] and fixcam.has_scene(5)
+        assert wb.dataset == "fixcam" and wb.runs == runs + 1
+        assert wb.last.scene.scene_id == 5 and wb.last.scene.num_views == 3
+        assert wb.last.view_list == (0, 1, 2) and len(wb._view_boxes) == 3  # other camera count: all views
+        np.testing.assert_array_equal(wb._nodes["/cameras/true/view0"].image, wb.last.scene.rgb[0, ::4, ::4])
+        assert not np.allclose(wb.last.scene.T_world_cam[0], scene.T_world_cam[0])
+        assert "fixcam" in wb.frame_info.content and wb.scene_ids == list(range(1000))
+        assert wb.dataset_of_root(tmp_path / "mv-ycb-fixcam") == "fixcam"
+        wb.set_dataset("movingcam")  # back: the same scene id of the first dataset
+        assert wb.wait_idle(30)
+        assert wb.last.scene is scene and wb.dataset_select.value == "movingcam" and len(wb._view_boxes) == 4
+        assert fixcam.generated == [5]
+        with pytest.raises(ValueError, match="dataset must be one of"):
+            wb.set_dataset("nocam")
+        with pytest.raises(ValueError, match="scene 6 is not available"):
+            wb.go_to(6)
+    finally:
+        wb.close()
+        server.stop()
+    with pytest.raises(ValueError, match="datasets must have distinct names"):
+        Workbench(server, pipeline, models, lambda _: scene, [5], 5, dataset_name="a", datasets=[Dataset("a", lambda _: scene, (5,))])
+
+
+def test_gizmo_drags_one_given_pose(app):
+    from viser._scene_handles import TransformControlsEvent
+
+    from scipy.spatial.transform import Rotation
+
+    from mv6d.geometry.se3 import make_transform
+
+    runs, before = app.runs, app.metrics.content
+    adds_before = {r.obj_id: r.errors.adds_or_add_m for r in app.last.results}
+    app.drag_select.value = "view 1"
+    gizmo = app.gizmo
+    assert gizmo.visible and app.runs == runs  # choosing a camera moves nothing yet
+    np.testing.assert_allclose(gizmo.position, app.scene.T_world_cam[1][:3, 3], atol=1e-9)
+    # Drag: 40 mm sideways and 3 degrees about the world z axis, as a browser drag would report it.
+    T_true = app.scene.T_world_cam[1]
+    T_new = make_transform(Rotation.from_euler("z", 3.0, degrees=True).as_matrix() @ T_true[:3, :3], T_true[:3, 3] + [0.04, 0.0, 0.0])
+    gizmo.wxyz, gizmo.position = pose_to_viser(T_new)
+    for callback in gizmo._impl_aux.update_cb:
+        callback(TransformControlsEvent(None, None, gizmo, "update"))
+    assert app.wait_idle(30) and app.runs == runs + 1
+    i = app.last.view_list.index(1)
+    np.testing.assert_allclose(app.last.T_world_cam_given[i], T_new, atol=1e-9)
+    for k, v in enumerate(app.last.view_list):
+        if v != 1:
+            np.testing.assert_array_equal(app.last.T_world_cam_given[k], app.scene.T_world_cam[v])
+    given = app._nodes["/cameras/given/view1"]
+    assert given.visible
+    np.testing.assert_allclose(given.position, T_new[:3, 3], atol=1e-5)
+    assert "Dragged by hand" in app.metrics.content and "view 1: 40.0 mm, 3.00 deg" in app.metrics.content
+    adds_after = {r.obj_id: r.errors.adds_or_add_m for r in app.last.results}
+    assert adds_after != adds_before and app.metrics.content != before
+    assert app.last.scene is app.scene and app.pipeline.scene is app.scene  # the scene was only lent
+    # Reset puts the camera back and hides nothing but the noise.
+    app.reset_perturbation()
+    assert app.wait_idle(30)
+    np.testing.assert_array_equal(app.last.T_world_cam_given[i], app.scene.T_world_cam[1])
+    np.testing.assert_allclose(gizmo.position, app.scene.T_world_cam[1][:3, 3], atol=1e-9)
+    assert "Dragged by hand" not in app.metrics.content and not app._nodes["/cameras/given/view1"].visible
+    app.drag_select.value = "(none)"
+    assert not gizmo.visible

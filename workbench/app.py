@@ -16,12 +16,14 @@ the reference camera (``T_world_ref @ T_ref_cam_given``).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
 import viser
@@ -29,7 +31,7 @@ import viser
 from mv6d.data.dataset import CLASS_OBJ_IDS, label_of_obj_id
 from mv6d.data.format import SceneRecord
 from mv6d.data.models import ObjectModel
-from mv6d.geometry.se3 import compose, transform_points
+from mv6d.geometry.se3 import compose, quat_wxyz_to_matrix, rotation_angle_rad, transform_points
 
 from workbench.layers import (
     CLASS_COLOURS,
@@ -45,7 +47,7 @@ from workbench.layers import (
 from workbench.pipeline import Perturbation, RunResult, ScenePipeline
 from workbench.worker import LatestWorker
 
-__all__ = ["Request", "Workbench", "ALL_OBJECTS", "GT_STYLES"]
+__all__ = ["Dataset", "Frame", "Request", "Workbench", "ALL_OBJECTS", "GT_STYLES"]
 
 log = logging.getLogger(__name__)
 
@@ -57,6 +59,8 @@ GT_STYLES: tuple[str, ...] = ("wireframe", "translucent")
 
 APPLY_ALL = "all chosen views"
 APPLY_NOT_REF = "all but the reference"
+NO_DRAG = "(none)"
+"""Gizmo-selector entry: no camera is dragged by hand."""
 
 _LAYERS: tuple[tuple[str, str], ...] = (
     ("/cameras", "cameras"),
@@ -72,6 +76,33 @@ _RAW_ON_BY_DEFAULT = False  # the raw clouds hide the fused one; off until asked
 
 
 @dataclass(frozen=True)
+class Dataset:
+    """A set of scenes the dataset selector offers."""
+
+    name: str
+    """Shown in the selector; unique among the workbench's datasets."""
+    load_scene: Callable[[int], SceneRecord]
+    """``scene_id -> SceneRecord`` (may generate the scene on demand)."""
+    scene_ids: tuple[int, ...]
+    """Scenes the navigation steps through (ascending)."""
+    root: Path | None = None
+    """Its folder on disk, if any (matched against an eval JSON's ``data``)."""
+
+
+@dataclass(frozen=True)
+class Frame:
+    """A frame handed to the workbench directly (a live frame), not loaded by scene id."""
+
+    record: SceneRecord = field(repr=False)
+    label: str
+    """What the frame is, e.g. "live step 3 of scene 42"."""
+
+
+class _Closeable(Protocol):
+    def close(self) -> None: ...
+
+
+@dataclass(frozen=True)
 class Request:
     """What the model should run on."""
 
@@ -79,6 +110,13 @@ class Request:
     view_list: tuple[int, ...]
     """Scene camera indices, first = reference."""
     perturbation: Perturbation
+    dataset: str = ""
+    """Name of the dataset ``scene_id`` is loaded from."""
+    frame: Frame | None = field(default=None, compare=False)
+    """A live frame to run on instead of a dataset scene (``scene_id`` is then its scene id)."""
+    manual_poses: tuple[tuple[int, np.ndarray], ...] = field(default=(), compare=False)
+    """``(camera, (4, 4) world pose)`` pairs that replace those cameras' unperturbed given poses
+    (dragged with the gizmo); the perturbation noise applies on top."""
 
 
 class Workbench:
@@ -94,6 +132,9 @@ class Workbench:
         scene_id: int,
         views: Sequence[int] | None = None,
         extra_panels: Sequence[Callable[["Workbench"], None]] = (),
+        dataset_name: str = "scenes",
+        datasets: Sequence[Dataset] = (),
+        dataset_root: Path | None = None,
     ) -> None:
         """Build the GUI and start the first run (asynchronously; see :meth:`wait_ready`).
 
@@ -107,20 +148,40 @@ class Workbench:
             views: initially chosen cameras (first = reference); None = all.
             extra_panels: callables that add GUI panels (e.g. analyses, export), called with
                 the workbench after its own panels.
+            dataset_name: name of the dataset that ``load_scene`` and ``scene_ids`` describe
+                (the first entry of the dataset selector).
+            datasets: further datasets the selector offers (e.g. the other rigs).
+            dataset_root: folder of the first dataset, if any.
         """
-        ids = sorted(int(s) for s in scene_ids)
+        ids = tuple(sorted(int(s) for s in scene_ids))
         if int(scene_id) not in ids:
             raise ValueError(f"scene_id {scene_id} is not among the {len(ids)} scene ids given")
+        first = Dataset(str(dataset_name), load_scene, ids, None if dataset_root is None else Path(dataset_root))
+        self._datasets: dict[str, Dataset] = {}
+        for d in (first, *datasets):
+            if d.name in self._datasets:
+                raise ValueError(f"datasets must have distinct names; {d.name!r} appears twice")
+            if not d.scene_ids:
+                raise ValueError(f"dataset {d.name!r} has no scene ids")
+            self._datasets[d.name] = dataclasses.replace(d, scene_ids=tuple(sorted(int(s) for s in d.scene_ids)))
         self.server = server
         self.pipeline = pipeline
         self.models = {m.obj_id: m for m in models}
-        self.load_scene = load_scene
-        self.scene_ids = ids
         self.scene: SceneRecord | None = None
+        """The scene (or live frame) on screen."""
+        self.dataset_scene: SceneRecord | None = None
+        """The last scene loaded from a dataset (a live source starts from it)."""
         self.last: RunResult | None = None
         self.runs = 0
         """Runs completed (successful ones)."""
         self._target_scene = int(scene_id)
+        self._target_dataset = first.name
+        self._target_frame: Frame | None = None
+        self._shown_key: tuple[str, int] | None = None  # (dataset, scene id) on screen; None: a live frame
+        self._frame_label = ""
+        self._attached: list[_Closeable] = []
+        self.navigation_hooks: list[Callable[[], None]] = []
+        """Called (in the caller's thread) before the app navigates to another scene or dataset."""
         self._initial_views = None if views is None else tuple(int(v) for v in views)
         self.lock = threading.RLock()
         """Held while scene nodes are updated (worker and display callbacks) and ``last`` changes."""
@@ -132,6 +193,13 @@ class Workbench:
         self._busy_notes: list[Any] = []
         self._nodes: dict[str, Any] = {}
         self._view_boxes: list[viser.GuiCheckboxHandle] = []
+        self.panels: dict[str, dict[str, Any]] = {}
+        """GUI handles of the extra panels: panel name -> control name -> handle (set by each panel)."""
+        self._manual: dict[int, np.ndarray] = {}  # camera -> (4, 4) world pose dragged with the gizmo
+        self._manual_lock = threading.Lock()  # the gizmo's callbacks run in viser's thread pool
+        self._given_mode = pipeline.camera_poses  # read here: _run_pipeline changes it while it runs
+        self.gizmo: Any = None
+        """The transform gizmo (created when a camera is first chosen to drag)."""
 
         server.scene.set_up_direction("+z")
         server.gui.configure_theme(control_width="large")
@@ -159,8 +227,70 @@ class Workbench:
         return self.worker.wait_idle(timeout_s)
 
     def close(self) -> None:
-        """Stop the worker (the server is the caller's)."""
+        """Stop what was attached (feeds), then the worker (the server is the caller's)."""
+        while self._attached:
+            item = self._attached.pop()
+            try:
+                item.close()
+            except Exception:
+                log.exception("closing %r failed", item)
         self.worker.close()
+
+    def attach(self, item: _Closeable) -> None:
+        """Close ``item`` (e.g. a frame feed and its thread) when the workbench closes."""
+        self._attached.append(item)
+
+    @property
+    def dataset(self) -> str:
+        """Name of the dataset the navigation is on."""
+        return self._target_dataset
+
+    @property
+    def datasets(self) -> dict[str, Dataset]:
+        """The datasets of the selector, by name."""
+        return dict(self._datasets)
+
+    @property
+    def scene_ids(self) -> list[int]:
+        """Scene ids of the current dataset (ascending)."""
+        return list(self._datasets[self._target_dataset].scene_ids)
+
+    @property
+    def load_scene(self) -> Callable[[int], SceneRecord]:
+        """``scene_id -> SceneRecord`` of the current dataset."""
+        return self._datasets[self._target_dataset].load_scene
+
+    def update_scene_ids(self, scene_ids: Sequence[int], dataset: str | None = None) -> None:
+        """Replace the scene ids of a dataset (default: the current one), e.g. as a watched folder grows."""
+        name = self._target_dataset if dataset is None else dataset
+        if name not in self._datasets:
+            raise ValueError(f"dataset must be one of {list(self._datasets)}, got {name!r}")
+        ids = tuple(sorted(int(s) for s in scene_ids))
+        if not ids:
+            raise ValueError("scene_ids must not be empty")
+        self._datasets[name] = dataclasses.replace(self._datasets[name], scene_ids=ids)
+        self.frame_info.content = self._frame_markdown()
+
+    def dataset_of_root(self, root: Path | str) -> str | None:
+        """Name of the dataset whose folder is ``root`` (resolved paths compared); None if none is."""
+        want = Path(root).expanduser().resolve()
+        for d in self._datasets.values():
+            if d.root is not None and Path(d.root).expanduser().resolve() == want:
+                return d.name
+        return None
+
+    def show_frame(self, record: SceneRecord, label: str) -> None:
+        """Run on a live frame and show it (coalesced like any request; the CNN cache is reset).
+
+        Args:
+            record: the frame (new images and camera poses; same camera count keeps the view choice).
+            label: what it is, shown under "Scene" (e.g. "live step 3 of scene 42").
+        """
+        if not isinstance(record, SceneRecord):
+            raise ValueError(f"record must be a SceneRecord, got {type(record).__name__}")
+        self._target_frame = Frame(record, str(label))
+        self._target_scene = int(record.scene_id)
+        self.submit()
 
     def notify(self, title: str, body: str, color: str | None = None, seconds: float | None = 6.0) -> None:
         """Show a notification in every connected tab."""
@@ -187,10 +317,14 @@ class Workbench:
         gui = self.server.gui
         self.status = gui.add_markdown("Starting ...")
         with gui.add_folder("Scene"):
+            names = tuple(self._datasets)
+            self.dataset_select = gui.add_dropdown("dataset / rig", names, initial_value=self._target_dataset)
+            self.frame_info = gui.add_markdown("")
             self.scene_number = gui.add_number("scene id", self._target_scene, min=0, step=1)
             self.go_button = gui.add_button("Go to scene")
             self.prev_button = gui.add_button("Previous scene")
             self.next_button = gui.add_button("Next scene")
+        self.dataset_select.on_update(self.safe(self._on_dataset))
         self.go_button.on_click(self.safe(lambda _: self.go_to(int(self.scene_number.value))))
         self.prev_button.on_click(self.safe(lambda _: self.step_scene(-1)))
         self.next_button.on_click(self.safe(lambda _: self.step_scene(+1)))
@@ -200,10 +334,12 @@ class Workbench:
             self.sigma_rot = gui.add_slider("rotation sigma (deg)", 0.0, 10.0, 0.1, 0.0)
             self.seed = gui.add_number("seed", 0, min=0, step=1)
             self.apply_to = gui.add_dropdown("applies to", (APPLY_ALL, APPLY_NOT_REF), initial_value=APPLY_ALL)
+            self.drag_select = gui.add_dropdown("drag a camera (gizmo)", (NO_DRAG,), initial_value=NO_DRAG)
             self.reset_button = gui.add_button("Reset perturbation")
         for handle in (self.sigma_t, self.sigma_rot, self.seed, self.apply_to):
             handle.on_update(self.safe(self._on_control))
         self.reset_button.on_click(self.safe(lambda _: self.reset_perturbation()))
+        self.drag_select.on_update(self.safe(lambda _: self._place_gizmo()))
         with gui.add_folder("Display"):
             self.colour_mode = gui.add_dropdown("colour mode", COLOUR_MODES, initial_value="predicted class")
             self.object_select = gui.add_dropdown("object", (ALL_OBJECTS,), initial_value=ALL_OBJECTS)
@@ -233,6 +369,7 @@ class Workbench:
                         box.on_update(self.safe(self._on_control))
                         self._view_boxes.append(box)
                 self.apply_to.options = (APPLY_ALL, APPLY_NOT_REF, *(f"view {i}" for i in range(num_views)))
+                self.drag_select.options = (NO_DRAG, *(f"view {i}" for i in range(num_views)))
             for i, box in enumerate(self._view_boxes):
                 box.value = i in chosen
         finally:
@@ -260,7 +397,36 @@ class Workbench:
         views = self._chosen_views()
         if not views:  # before the first scene is loaded: all cameras, or the launch choice
             views = self._initial_views or ()
-        return Request(self._target_scene, views, self._perturbation(views))
+        return Request(
+            self._target_scene, views, self._perturbation(views), self._target_dataset, self._target_frame,
+            self._manual_poses(),
+        )  # fmt: skip
+
+    def _manual_poses(self) -> tuple[tuple[int, np.ndarray], ...]:
+        with self._manual_lock:
+            return tuple(sorted(self._manual.items()))
+
+    def _clear_manual(self) -> None:
+        with self._manual_lock:
+            self._manual.clear()
+
+    def _frame_markdown(self) -> str:
+        if not self._frame_label:
+            return ""
+        ids = self._datasets[self._target_dataset].scene_ids
+        return f"**Frame:** {self._frame_label} · dataset *{self._target_dataset}*: {len(ids)} scenes ({ids[0]}..{ids[-1]})"
+
+    def _on_dataset(self, _event: Any = None) -> None:
+        if self._suppress or self.dataset_select.value == self._target_dataset:
+            return
+        self.set_dataset(self.dataset_select.value)
+
+    def set_dataset(self, name: str) -> None:
+        """Switch the navigation to dataset ``name`` (same scene id if it has one, else its first) and run."""
+        if name not in self._datasets:
+            raise ValueError(f"dataset must be one of {list(self._datasets)}, got {name!r}")
+        ids = self._datasets[name].scene_ids
+        self.go_to(self._target_scene if self._target_scene in ids else ids[0], dataset=name)
 
     def _on_control(self, _event: Any = None) -> None:
         if self._suppress:
@@ -275,26 +441,47 @@ class Workbench:
                 self._suppress -= 1
         self.submit()
 
-    def go_to(self, scene_id: int, views: Sequence[int] | None = None, object_name: str | None = None) -> None:
-        """Load ``scene_id`` (one of ``scene_ids``) and run on it.
+    def go_to(
+        self,
+        scene_id: int,
+        views: Sequence[int] | None = None,
+        object_name: str | None = None,
+        dataset: str | None = None,
+    ) -> None:
+        """Load ``scene_id`` (one of the dataset's scene ids) and run on it.
 
         Args:
             scene_id: the scene.
             views: cameras to choose (first = reference); None keeps the current choice.
             object_name: object to select for the votes and clusters once loaded.
+            dataset: the dataset to switch to; None stays on the current one.
         """
-        if scene_id not in self.scene_ids:
-            lo, hi = self.scene_ids[0], self.scene_ids[-1]
-            raise ValueError(f"scene {scene_id} is not available ({len(self.scene_ids)} scenes in {lo}..{hi})")
+        name = self._target_dataset if dataset is None else dataset
+        if name not in self._datasets:
+            raise ValueError(f"dataset must be one of {list(self._datasets)}, got {name!r}")
+        ids = self._datasets[name].scene_ids
+        if scene_id not in ids:
+            raise ValueError(f"scene {scene_id} is not available ({len(ids)} scenes in {ids[0]}..{ids[-1]} of {name})")
+        for hook in list(self.navigation_hooks):
+            hook()
+        self._target_dataset = name
         self._target_scene = int(scene_id)
+        self._target_frame = None
         self._pending_object = object_name
+        if self.dataset_select.value != name:
+            self._suppress += 1
+            try:
+                self.dataset_select.value = name
+            finally:
+                self._suppress -= 1
+        on_screen = self._shown_key == (name, int(scene_id)) and self.scene is not None
         request = self._request_from_gui()
         if views is not None:
             chosen = tuple(int(v) for v in views)
-            request = Request(int(scene_id), chosen, self._perturbation(chosen))
-            if self.scene is not None and self.scene.scene_id == scene_id:
+            request = Request(int(scene_id), chosen, self._perturbation(chosen), name)
+            if on_screen:
                 self._set_view_boxes(self.scene.num_views, chosen)
-        if object_name is not None and self.scene is not None and self.scene.scene_id == scene_id:
+        if object_name is not None and on_screen:
             self._suppress += 1
             try:
                 if object_name in self.object_select.options:
@@ -305,8 +492,9 @@ class Workbench:
 
     def step_scene(self, step: int) -> None:
         """Go ``step`` positions along ``scene_ids`` (wrapping around)."""
-        i = self.scene_ids.index(self._target_scene) if self._target_scene in self.scene_ids else 0
-        self.go_to(self.scene_ids[(i + step) % len(self.scene_ids)])
+        ids = self.scene_ids
+        i = ids.index(self._target_scene) if self._target_scene in ids else 0
+        self.go_to(ids[(i + step) % len(ids)])
 
     def set_perturbation(self, perturbation: Perturbation) -> None:
         """Set the perturbation controls (sigmas and seed; it applies to all chosen views) and re-run."""
@@ -321,7 +509,7 @@ class Workbench:
         self.submit()
 
     def reset_perturbation(self) -> None:
-        """Zero the perturbation and re-run once."""
+        """Zero the perturbation, put dragged cameras back and re-run once."""
         self._suppress += 1
         try:
             self.sigma_t.value = 0.0
@@ -330,7 +518,81 @@ class Workbench:
             self.apply_to.value = APPLY_ALL
         finally:
             self._suppress -= 1
+        self._clear_manual()
+        self._place_gizmo()
         self.submit()
+
+    # -- the gizmo ----------------------------------------------------------------------------
+
+    def _dragged_view(self) -> int | None:
+        choice = self.drag_select.value
+        return None if choice == NO_DRAG else int(choice.split()[-1])
+
+    def _base_given_pose(self, view: int) -> np.ndarray:
+        """(4, 4) unperturbed pose the model is given for a camera of the scene on screen (world)."""
+        assert self.scene is not None
+        if self._given_mode == "nominal" and self.scene.T_world_cam_nominal is not None:
+            return np.array(self.scene.T_world_cam_nominal[view], dtype=np.float64)
+        return np.array(self.scene.T_world_cam[view], dtype=np.float64)
+
+    def _place_gizmo(self) -> None:
+        """Show the gizmo at the chosen camera's given pose (dragged or not), or hide it."""
+        view = self._dragged_view()
+        if view is None or self.scene is None or view >= self.scene.num_views:
+            if self.gizmo is not None:
+                self.gizmo.visible = False
+            return
+        if self.gizmo is None:
+            self.gizmo = self.server.scene.add_transform_controls("/gizmo", scale=0.12, depth_test=False)
+            self.gizmo.on_update(self.safe(self._on_gizmo))
+        with self._manual_lock:
+            T = self._manual.get(view)
+        self.gizmo.wxyz, self.gizmo.position = pose_to_viser(self._base_given_pose(view) if T is None else T)
+        self.gizmo.visible = True
+
+    def _on_gizmo(self, event: Any = None) -> None:
+        """The gizmo moved: its pose replaces the dragged camera's given pose; re-run (coalesced)."""
+        view = self._dragged_view()
+        if view is None or getattr(event, "phase", "update") == "start":
+            return
+        T = np.eye(4)
+        T[:3, :3] = quat_wxyz_to_matrix(np.asarray(self.gizmo.wxyz, dtype=np.float64))
+        T[:3, 3] = np.asarray(self.gizmo.position, dtype=np.float64)
+        with self._manual_lock:
+            self._manual[view] = T
+        self.submit()
+
+    def _run_pipeline(self, request: Request) -> RunResult:
+        """``pipeline.run`` with the dragged poses (call with the pipeline lock held)."""
+        if not request.manual_poses:
+            return self.pipeline.run(request.view_list, request.perturbation)
+        scene, mode = self.pipeline.scene, self.pipeline.camera_poses
+        assert scene is not None
+        base = self.pipeline.base_poses()
+        for view, T in request.manual_poses:
+            base[view] = T
+        # The pipeline reads the given poses from the scene's nominal poses in "nominal" mode: lend
+        # it a copy whose nominal poses are the dragged ones. Images, depth and true poses are the
+        # same, so its per-view CNN cache stays valid (no set_scene).
+        self.pipeline.scene = dataclasses.replace(scene, T_world_cam_nominal=base)
+        self.pipeline.camera_poses = "nominal"
+        try:
+            result = self.pipeline.run(request.view_list, request.perturbation)
+        finally:
+            self.pipeline.scene, self.pipeline.camera_poses = scene, mode
+        result.scene = scene
+        return result
+
+    def _manual_markdown(self, request: Request) -> str:
+        """A metrics line per dragged camera: how far its given pose is from the unperturbed one."""
+        lines = []
+        for view, T in request.manual_poses:
+            base = self._base_given_pose(view)
+            lines.append(
+                f"- view {view}: {np.linalg.norm(T[:3, 3] - base[:3, 3]) * 1000:.1f} mm, "
+                f"{math.degrees(float(rotation_angle_rad(base[:3, :3], T[:3, :3]))):.2f} deg"
+            )
+        return "\n\n**Dragged by hand** (given pose vs unperturbed):\n" + "\n".join(lines) if lines else ""
 
     # -- worker side --------------------------------------------------------------------------
 
@@ -353,6 +615,10 @@ class Workbench:
         else:
             self.status.content = "Ready." if self.last else "No result yet."
 
+    def report_error(self, exc: BaseException) -> None:
+        """Log ``exc`` and show it as a notification (the app stays usable)."""
+        self._on_error(exc)
+
     def _on_error(self, exc: BaseException) -> None:
         log.error("workbench: %s: %s", type(exc).__name__, exc)
         self.notify("Error", f"{type(exc).__name__}: {exc}", color="red", seconds=10.0)
@@ -363,14 +629,25 @@ class Workbench:
         self._ready.set()
 
     def _handle_locked(self, request: Request) -> None:
-        if self.scene is None or request.scene_id != self.scene.scene_id:
-            scene = self.load_scene(request.scene_id)
+        scene, key, label = None, None, ""
+        if request.frame is not None:
+            if request.frame.record is not self.scene:
+                scene, label = request.frame.record, request.frame.label
+        elif self.scene is None or self._shown_key != (request.dataset, request.scene_id):
+            scene = self._datasets[request.dataset].load_scene(request.scene_id)
+            key, label = (request.dataset, request.scene_id), f"scene {request.scene_id}"
+        if scene is not None:
             views = tuple(v for v in request.view_list if v < scene.num_views) or tuple(range(scene.num_views))
             if self.scene is not None and self.scene.num_views != scene.num_views:
                 views = tuple(range(scene.num_views))
-            self.pipeline.set_scene(scene)
+            self.pipeline.set_scene(scene)  # new images: the per-view CNN cache is reset
             with self.lock:
                 self.scene = scene
+                self._shown_key = key
+                if key is not None:
+                    self.dataset_scene = scene
+                self._frame_label = label
+                self.frame_info.content = self._frame_markdown()
                 self._set_view_boxes(scene.num_views, views)
                 self._suppress += 1
                 try:
@@ -378,12 +655,15 @@ class Workbench:
                 finally:
                     self._suppress -= 1
                 self._show_scene(scene)
-            request = Request(scene.scene_id, views, self._perturbation(views))
-        result = self.pipeline.run(request.view_list, request.perturbation)
+                self._clear_manual()  # dragged poses belong to the scene they were dragged in
+                self._place_gizmo()
+            request = Request(scene.scene_id, views, self._perturbation(views), request.dataset, request.frame)
+        result = self._run_pipeline(request)
         with self.lock:
             self.last = result
             self.runs += 1
             self._show_result(result)
+            self.metrics.content += self._manual_markdown(request)
 
     # -- drawing ------------------------------------------------------------------------------
 
@@ -400,9 +680,17 @@ class Workbench:
         fov = 2.0 * math.atan(K.height / (2.0 * K.fy))
         thumb = scene.rgb[:, ::4, ::4]  # 4x smaller images: what a frustum needs, a 16th of the bytes
         with self.server.atomic():
-            for key in [k for k in self._nodes if k.startswith(("/cameras/true/view", "/cameras/given/view", "/clouds/raw/view"))]:
-                if int(key.rsplit("view", 1)[1].split("/")[0]) >= scene.num_views:
-                    self._nodes.pop(key).remove()
+            stale = [
+                k for k in self._nodes
+                if k.startswith(("/cameras/true/view", "/cameras/given/view", "/clouds/raw/view"))
+                and int(k.rsplit("view", 1)[1].split("/")[0]) >= scene.num_views
+            ]  # fmt: skip
+            removed: list[str] = []
+            for key in sorted(stale):  # a parent sorts before its children, which go with it
+                node = self._nodes.pop(key)
+                if not any(key.startswith(parent + "/") for parent in removed):
+                    node.remove()
+                removed.append(key)
             for v in range(scene.num_views):
                 wxyz, pos = pose_to_viser(scene.T_world_cam[v])
                 true = self._node(

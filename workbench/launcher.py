@@ -4,7 +4,13 @@ Without ``--data`` the scene comes from a cache folder (``$MV6D_CACHE``, else
 ``$XDG_CACHE_HOME/mv6d``, else ``~/.cache/mv6d``) holding one dataset per rig
 (``mv-ycb-{rig}``); a scene missing there is generated once with the dataset generator (about
 8 s on 2 CPU cores), also when the workbench navigates to it. With ``--data DIR`` only the
-complete scenes of that dataset are used.
+complete scenes of that dataset are used. In the app, "dataset / rig" switches between the three
+cached rigs (or lists just the ``--data`` dataset).
+
+Live frames: ``--watch DIR`` serves the scenes of a folder in the dataset's format and runs each
+new complete scene written there (e.g. by ``mv6d generate --out DIR``) as it arrives;
+``--live`` adds simulated moving cameras around the scene on screen (a new frame every
+``--live-period`` seconds; the "live: moving cameras" checkbox pauses them).
 
 User errors (bad scene id, missing data, unreadable checkpoint, bad views) print one line on
 stderr and exit with status 2; no traceback.
@@ -29,6 +35,7 @@ __all__ = [
     "cache_dir",
     "parse_views",
     "build_parser",
+    "dataset_stores",
     "main",
 ]
 
@@ -70,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="launch.py",
         description="MV6D workbench: run MV6D on a scene in the browser (viser), or export a PNG offscreen.",
     )
-    p.add_argument("--scene", type=int, default=42, help="scene id (default 42)")
+    p.add_argument("--scene", type=int, default=None, help="scene id (default 42; with --watch: the newest scene)")
     p.add_argument("--data", type=Path, default=None, help="dataset root; default: the cache, generating the scene once")
     p.add_argument("--rig", choices=RIGS, default="movingcam", help="rig of the cached dataset (default movingcam)")
     p.add_argument("--checkpoint", type=Path, default=DEFAULT_CHECKPOINT, help="model checkpoint (.pt)")
@@ -84,6 +91,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--perturb-mm", type=float, default=0.0, help="translation sigma of the given poses, mm")
     p.add_argument("--perturb-deg", type=float, default=0.0, help="rotation sigma of the given poses, degrees")
     p.add_argument("--perturb-seed", type=int, default=0, help="seed of the perturbation")
+    p.add_argument("--watch", type=Path, default=None, metavar="DIR",
+                   help="serve the scenes of DIR (dataset format) and run each new complete scene written there")  # fmt: skip
+    p.add_argument("--live", action="store_true", help="simulated live input: cameras slowly moving around the scene")
+    p.add_argument("--live-period", type=float, default=1.5, metavar="S",
+                   help="seconds between two simulated live frames (default 1.5)")  # fmt: skip
     return p
 
 
@@ -134,6 +146,17 @@ class SceneStore:
         self.generated.append(scene_id)
 
 
+def _dataset_rig(root: Path) -> str | None:
+    """The rig recorded in a dataset's ``dataset_info.json`` (None when unknown)."""
+    import json
+
+    try:
+        rig = json.loads((root / "dataset_info.json").read_text()).get("rig")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return rig if rig in RIGS else None
+
+
 def open_store(data: Path | None, rig: str, scene_id: int) -> SceneStore:
     """The scene store of the command line; LaunchError for a bad folder or scene id."""
     if scene_id < 0:
@@ -152,7 +175,23 @@ def open_store(data: Path | None, rig: str, scene_id: int) -> SceneStore:
         raise LaunchError(f"{data} holds no complete scene (expected {data}/train/000042/... as written by `mv6d generate`)")
     if scene_id not in ids:
         raise LaunchError(f"scene {scene_id} is not in {data}: it holds {len(ids)} scenes, ids {ids[0]}..{ids[-1]}")
-    return SceneStore(data, ids, False, rig, [])
+    return SceneStore(data, ids, False, _dataset_rig(data) or rig, [])
+
+
+def dataset_stores(data: Path | None, rig: str, scene_id: int) -> dict[str, SceneStore]:
+    """The datasets of the app's selector, by name, the one to start on first.
+
+    Without ``data``: the cache folder of every rig (named by the rig; ``rig`` first), each
+    generating missing scenes on demand. With ``data``: just that dataset, named by its folder.
+    """
+    first = open_store(data, rig, scene_id)
+    if data is not None:
+        return {data.name or str(data): first}
+    stores = {rig: first}
+    for other in RIGS:
+        if other != rig:
+            stores[other] = open_store(None, other, scene_id)
+    return stores
 
 
 def load_checkpoint_or_fail(path: Path):
@@ -168,19 +207,22 @@ def load_checkpoint_or_fail(path: Path):
         raise LaunchError(f"bad checkpoint: {first.split('. ')[0]}") from None
 
 
-def _serve(args: argparse.Namespace, store: SceneStore, pipeline, models, views, perturbation) -> int:
-    """Serve the workbench until Ctrl-C; prints the URL once the first run is drawn."""
-    import viser
+def _serve(args: argparse.Namespace, make_workbench, perturbation) -> int:
+    """Serve the workbench until Ctrl-C; prints the URL once the first run is drawn.
 
-    from workbench.app import Workbench
-    from workbench.panels import default_panels
+    ``make_workbench(server) -> Workbench`` builds the app (and its feeds) on the server.
+    """
+    import viser
 
     try:
         server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
     except OSError as exc:
         raise LaunchError(f"cannot serve on {args.host}:{args.port}: {exc.strerror or exc}") from None
-    wb = Workbench(server, pipeline, models, store.load, store.scene_ids, args.scene, views=views,
-                   extra_panels=default_panels(store, pipeline.model, pipeline.info, args.checkpoint, cache_dir()))  # fmt: skip
+    try:
+        wb = make_workbench(server)
+    except BaseException:
+        server.stop()
+        raise
     if perturbation.active:
         wb.set_perturbation(perturbation)
     if not wb.wait_ready(300):
@@ -192,8 +234,8 @@ def _serve(args: argparse.Namespace, store: SceneStore, pipeline, models, views,
         server.stop()
         raise LaunchError("the first run failed (see the log above)")
     host = "127.0.0.1" if args.host in ("0.0.0.0", "") else args.host
-    print(f"MV6D workbench ready: http://{host}:{server.get_port()}", flush=True)
-    try:
+    try:  # from the print on: a Ctrl-C right after the URL appears must still end cleanly
+        print(f"MV6D workbench ready: http://{host}:{server.get_port()}", flush=True)
         while True:
             time.sleep(3600)
     except KeyboardInterrupt:
@@ -204,6 +246,94 @@ def _serve(args: argparse.Namespace, store: SceneStore, pipeline, models, views,
     return 0
 
 
+def _live_source_maker(stores: dict[str, SceneStore], models):
+    """``(scene, dataset name) -> SimulatedLiveSource`` lit and backed like the scene's dataset."""
+    from workbench.sources import SimulatedLiveSource, dataset_environment
+
+    def make(scene, dataset: str):
+        store = stores.get(dataset)
+        rig = store.rig if store is not None else None
+        environment = dataset_environment(rig, scene.scene_id) if rig in RIGS else None
+        return SimulatedLiveSource(scene, models, environment=environment)
+
+    return make
+
+
+def _serve_dataset(args: argparse.Namespace, stores: dict[str, SceneStore], pipeline, models, views, perturbation) -> int:
+    """Serve the scenes of ``stores`` (first = the one started on), optionally with live cameras."""
+    from workbench.app import Dataset, Workbench
+    from workbench.panels import default_panels
+
+    (name, store), *others = stores.items()
+
+    def make(server):
+        wb = Workbench(
+            server, pipeline, models, store.load, store.scene_ids, args.scene, views=views,
+            extra_panels=default_panels(stores, pipeline.model, pipeline.info, args.checkpoint, cache_dir()),
+            dataset_name=name, dataset_root=store.root,
+            datasets=[Dataset(n, s.load, tuple(s.scene_ids), s.root) for n, s in others],
+        )  # fmt: skip
+        if args.live:
+            from workbench.live import LiveFeed
+
+            LiveFeed(wb, _live_source_maker(stores, models), period_s=args.live_period)
+        return wb
+
+    return _serve(args, make, perturbation)
+
+
+def _serve_watch(args: argparse.Namespace, pipeline, models, views, perturbation) -> int:
+    """Serve a watched folder: its scenes, and each new one as it arrives."""
+    from workbench.sources import FolderSource
+
+    root: Path = args.watch
+    if root.exists() and not root.is_dir():
+        raise LaunchError(f"--watch {root} is not a folder")
+    root.mkdir(parents=True, exist_ok=True)
+    source = FolderSource(root, poll_s=0.25)
+    try:
+        ids = source.frame_ids()
+        if args.scene is not None and args.scene not in ids:
+            where = f"it holds scene ids {ids[0]}..{ids[-1]}" if ids else "it holds no complete scene yet"
+            raise LaunchError(f"scene {args.scene} is not in {root}: {where}")
+        first = args.scene if args.scene is not None else (ids[-1] if ids else None)
+        if first is None:
+            print(f"waiting for the first complete scene in {root} (e.g. `mv6d generate --out {root}`) ...",
+                  file=sys.stderr, flush=True)  # fmt: skip
+            while first is None:
+                first = source.wait_new(1.0)
+        scene = source.load(first)
+    except KeyboardInterrupt:
+        source.close()
+        return 0
+    except BaseException:
+        source.close()
+        raise
+    if views is not None and max(views) >= scene.num_views:
+        source.close()
+        raise LaunchError(f"--views {args.views}: scene {first} has cameras 0..{scene.num_views - 1}")
+
+    from workbench.app import Workbench
+    from workbench.live import FolderFeed
+    from workbench.panels import analyses_panel, export_panel
+
+    out_dir = cache_dir()
+
+    def make(server):
+        wb = Workbench(
+            server, pipeline, models, source.load, source.frame_ids(), first, views=views,
+            extra_panels=[analyses_panel(out_dir / "eval" / f"{root.name}_test.json", None), export_panel(out_dir / "exports")],
+            dataset_name=f"watched {root.name}", dataset_root=root,
+        )  # fmt: skip
+        FolderFeed(wb, source)
+        return wb
+
+    try:
+        return _serve(args, make, perturbation)
+    finally:
+        source.close()
+
+
 def _run(args: argparse.Namespace) -> int:
     # Every check that needs no heavy import comes first: a typo fails in a fraction of a second.
     views = parse_views(args.views)
@@ -212,7 +342,30 @@ def _run(args: argparse.Namespace) -> int:
             raise LaunchError(f"{flag} must be a finite number >= 0, got {value}")
     if args.perturb_seed < 0:
         raise LaunchError(f"--perturb-seed must be >= 0, got {args.perturb_seed}")
-    store = open_store(args.data, args.rig, args.scene)
+    if not (math.isfinite(args.live_period) and args.live_period > 0):
+        raise LaunchError(f"--live-period must be a finite number of seconds > 0, got {args.live_period}")
+    exporting = args.export is not None or args.export_grid is not None
+    if args.watch is not None and (args.data is not None or args.live or exporting):
+        raise LaunchError("--watch serves a folder in the browser: it cannot be combined with --data, --live or --export")
+    if args.live and exporting:
+        raise LaunchError("--live is for the browser app: it cannot be combined with --export or --export-grid")
+    if args.watch is not None:
+        if args.scene is not None and args.scene < 0:
+            raise LaunchError(f"--scene must be >= 0, got {args.scene}")
+        from workbench.pipeline import Perturbation, ScenePipeline
+
+        perturbation = Perturbation(args.perturb_mm, args.perturb_deg, args.perturb_seed)
+        model, _cfg = load_checkpoint_or_fail(args.checkpoint)
+        from mv6d.data.models import load_object_models
+        from mv6d.train.trainer import model_info
+
+        models = load_object_models()
+        pipeline = ScenePipeline(model, model_info(models), camera_poses=args.camera_poses)
+        return _serve_watch(args, pipeline, models, views, perturbation)
+    if args.scene is None:
+        args.scene = 42
+    stores = dataset_stores(args.data, args.rig, args.scene)
+    store = next(iter(stores.values()))
     from workbench.pipeline import Perturbation
 
     perturbation = Perturbation(args.perturb_mm, args.perturb_deg, args.perturb_seed)
@@ -232,7 +385,7 @@ def _run(args: argparse.Namespace) -> int:
     info = model_info(models)
     pipeline = ScenePipeline(model, info, camera_poses=args.camera_poses)
     chosen = views or tuple(range(scene.num_views))
-    if args.export is not None or args.export_grid is not None:
+    if exporting:
         pipeline.set_scene(scene)
         if args.export is not None:
             from workbench.export import export_overlay_png
@@ -253,7 +406,7 @@ def _run(args: argparse.Namespace) -> int:
                 )
             print(f"wrote {out}")
         return 0
-    return _serve(args, store, pipeline, models, views, perturbation)
+    return _serve_dataset(args, stores, pipeline, models, views, perturbation)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -264,3 +417,5 @@ def main(argv: Sequence[str] | None = None) -> int:
     except LaunchError as exc:
         print(f"launch.py: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C while loading or generating: no traceback
+        return 130
