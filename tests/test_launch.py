@@ -79,15 +79,22 @@ def test_export_generates_the_scene_once_and_draws_the_objects(tmp_path):
     assert "generating scene 2" in out.stderr and png.is_file()
     scene_root = tmp_path / "cache" / "mv-ycb-movingcam"
     from mv6d.data.format import load_scene, scene_dir
+    from mv6d.viz.overlay import LEGEND_WIDTH_PX, title_band_height
 
     scene = load_scene(scene_dir(scene_root, 2), scene_id=2, views=[1])
-    image = cv2.imread(str(png), cv2.IMREAD_COLOR)[:, :, ::-1]
+    image = cv2.imread(str(png), cv2.IMREAD_COLOR)[:, :, ::-1].astype(int)
     H, W = scene.rgb.shape[1:3]
-    assert image.shape[0] > H and image.shape[1] >= W  # the view plus a title band (and a legend)
-    # Somewhere the overlay differs from the raw RGB of the reference view (view 1): the view sits
-    # below the title band, so compare the bottom H rows of the first W columns.
-    view = image[image.shape[0] - H :, :W].astype(int)
-    assert np.abs(view - scene.rgb[0].astype(int)).sum(axis=2).astype(bool).mean() > 0.005
+    top = title_band_height(2)  # export_overlay_png writes a two-line title over [view | legend]
+    assert image.shape[0] >= top + H and image.shape[1] == W + LEGEND_WIDTH_PX
+    # The meshes are drawn where the objects are: the overlay differs from the raw RGB of the
+    # reference view (view 1) far more on the objects' visible masks than off them.
+    changed = np.abs(image[top : top + H, :W] - scene.rgb[0].astype(int)).sum(axis=2) > 30
+    on_objects = scene.masks_visib[0].any(axis=0)
+    inside, outside = changed[on_objects].mean(), changed[~on_objects].mean()
+    assert inside > 0.2 and inside > 3 * outside, (inside, outside)
+    # Labels: the title band and the legend carry text (light pixels on the dark background).
+    for name, panel in (("title", image[:top]), ("legend", image[top:, W:])):
+        assert ((panel.min(axis=2) > 200).mean()) > 0.002, name
     # A second start finds the scene in the cache (it fails later, on purpose, on a bad view).
     again = _launch("--scene", "2", "--views", "0,9", "--export", str(png), env=env, timeout=240)
     assert again.returncode == 2 and "generating" not in again.stderr
