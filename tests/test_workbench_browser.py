@@ -102,3 +102,23 @@ def test_page_shows_scene_reacts_to_views_and_slider(page, app_url):
     scene_area = shot[:, : int(shot.shape[1] * 0.6)]  # left of the control panel: the 3D view
     assert scene_area.std() > 10, "the 3D view looks blank"
     assert len(np.unique(scene_area.reshape(-1, 3), axis=0)) > 200
+
+
+def test_a_second_tab_sees_and_drives_the_same_state(page, app_url):
+    """Every tab shows the one shared state: a change made in a new tab shows in the first."""
+    url, wb = app_url
+    page.wait_for_function("document.body.innerText.includes('Summary')", timeout=30000, polling=250)
+    other = page.context.new_page()
+    try:
+        other.goto(url)
+        other.wait_for_function("document.body.innerText.includes('Summary')", timeout=30000, polling=250)
+        views = list(wb.last.view_list)
+        assert f"views {views}" in _metrics(other)  # the new tab opens on the current state
+        toggled = sorted(set(views) ^ {2})
+        other.locator("input[type=checkbox]:not([id^='mantine'])").nth(2).dispatch_event("click")
+        page.wait_for_function(
+            f"document.body.innerText.includes('views {toggled}')", timeout=30000, polling=250
+        )
+        assert list(wb.last.view_list) == toggled
+    finally:
+        other.close()
