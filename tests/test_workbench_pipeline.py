@@ -97,6 +97,28 @@ def test_cnn_runs_only_for_views_not_seen(monkeypatch, model, info, scene):
     assert calls == [1, 1, 1, 1]
 
 
+def test_pose_overrides_replace_one_given_pose_and_keep_the_cache(monkeypatch, model, info, scene):
+    """A camera dragged by hand: its given pose is the override (noise on top); nothing else moves."""
+    calls = _count_cnn_calls(monkeypatch, model)
+    p = _pipeline(model, info, scene)
+    plain = p.run((0, 1, 2))
+    T = np.array(scene.T_world_cam[1])
+    T[:3, 3] += [0.02, 0.0, 0.0]  # 2 cm sideways
+    moved = p.run((0, 1, 2), pose_overrides={1: T})
+    assert calls == [1, 1, 1]  # the override needs no CNN
+    np.testing.assert_allclose(moved.T_world_cam_given[1], T, atol=1e-12)
+    np.testing.assert_array_equal(moved.T_world_cam_given[[0, 2]], plain.T_world_cam_given[[0, 2]])
+    # View 1's points moved 2 cm with its camera (in the reference frame, where view 0 is fixed).
+    from_view = lambda r, v: r.sample.points[r.sample.view_index == v].numpy()  # noqa: E731
+    np.testing.assert_array_equal(from_view(moved, 0), from_view(plain, 0))
+    shift = np.linalg.norm(from_view(moved, 1).mean(0) - from_view(plain, 1).mean(0))
+    assert abs(shift - 0.02) < 2e-3
+    with pytest.raises(ValueError, match="pose_overrides: camera 9"):
+        p.run((0, 1), pose_overrides={9: T})
+    with pytest.raises(ValueError, match=r"pose_overrides\[1\]"):
+        p.run((0, 1), pose_overrides={1: np.zeros((4, 4))})
+
+
 def test_perturbation_touches_only_the_chosen_views(scene):
     base = scene.T_world_cam
     out = perturbed_poses(base, (0, 2, 3), Perturbation(10.0, 1.0, seed=5, views=(2,)))

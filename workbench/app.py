@@ -564,24 +564,7 @@ class Workbench:
 
     def _run_pipeline(self, request: Request) -> RunResult:
         """``pipeline.run`` with the dragged poses (call with the pipeline lock held)."""
-        if not request.manual_poses:
-            return self.pipeline.run(request.view_list, request.perturbation)
-        scene, mode = self.pipeline.scene, self.pipeline.camera_poses
-        assert scene is not None
-        base = self.pipeline.base_poses()
-        for view, T in request.manual_poses:
-            base[view] = T
-        # The pipeline reads the given poses from the scene's nominal poses in "nominal" mode: lend
-        # it a copy whose nominal poses are the dragged ones. Images, depth and true poses are the
-        # same, so its per-view CNN cache stays valid (no set_scene).
-        self.pipeline.scene = dataclasses.replace(scene, T_world_cam_nominal=base)
-        self.pipeline.camera_poses = "nominal"
-        try:
-            result = self.pipeline.run(request.view_list, request.perturbation)
-        finally:
-            self.pipeline.scene, self.pipeline.camera_poses = scene, mode
-        result.scene = scene
-        return result
+        return self.pipeline.run(request.view_list, request.perturbation, dict(request.manual_poses))
 
     def _manual_markdown(self, request: Request) -> str:
         """A metrics line per dragged camera: how far its given pose is from the unperturbed one."""

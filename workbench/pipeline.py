@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,7 +23,7 @@ import torch
 
 from mv6d.data.dataset import LoaderConfig, MultiViewSample, build_sample, sample_seed_sequence
 from mv6d.data.format import SceneRecord
-from mv6d.geometry.se3 import perturb_transform
+from mv6d.geometry.se3 import perturb_transform, validate_transform
 from mv6d.inference import InferenceConfig, Trace, run_inference, trace_to_results
 from mv6d.metrics import ObjectResult
 from mv6d.train.trainer import ModelInfo
@@ -182,12 +182,19 @@ class ScenePipeline:
             raise ValueError("no scene set: call set_scene(scene) before run()")
         return self.scene
 
-    def run(self, view_list: Sequence[int], perturbation: Perturbation = Perturbation()) -> RunResult:
+    def run(
+        self,
+        view_list: Sequence[int],
+        perturbation: Perturbation = Perturbation(),
+        pose_overrides: Mapping[int, np.ndarray] | None = None,
+    ) -> RunResult:
         """Estimate every pose of the current scene from ``view_list`` with perturbed given poses.
 
         Args:
             view_list: distinct scene camera indices; the first one is the reference frame.
             perturbation: noise on the given poses of the chosen views.
+            pose_overrides: ``camera -> (4, 4)`` world pose that replaces that camera's
+                unperturbed given pose (a camera dragged by hand); the noise applies on top.
 
         Returns:
             The :class:`RunResult`.
@@ -210,7 +217,12 @@ class ScenePipeline:
         start = time.perf_counter()
         timings: dict[str, float] = {}
 
-        given_all = perturbed_poses(self.base_poses(), views, perturbation)
+        base = self.base_poses()
+        for camera, T in (pose_overrides or {}).items():
+            if not 0 <= int(camera) < scene.num_views:
+                raise ValueError(f"pose_overrides: camera {camera} is not in 0..{scene.num_views - 1}")
+            base[int(camera)] = validate_transform(T, f"pose_overrides[{camera}]")
+        given_all = perturbed_poses(base, views, perturbation)
         given_scene = dataclasses.replace(scene, T_world_cam_nominal=given_all)
         seeds = sample_seed_sequence(self.loader_cfg.seed, 0, scene.scene_id, views)
         sample = build_sample(given_scene, views, self.info.keypoints, self.loader_cfg, seeds)
