@@ -177,8 +177,10 @@ def test_watch_serves_each_new_scene_of_a_folder(tmp_path, models, renderer):
                 break
         assert "MV6D workbench ready: http://127.0.0.1:" in line, proc.stderr.read() if proc.poll() is not None else line
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(30) == 0
-        assert "Traceback" not in proc.stderr.read()
+        # communicate() drains both pipes while waiting: a full pipe must not block the exit.
+        _, err = proc.communicate(timeout=90)
+        assert proc.returncode == 0, err
+        assert "Traceback" not in err
     finally:
         if proc.poll() is None:
             proc.kill()
