@@ -38,11 +38,12 @@ class Experiment:
     methods: str = "mv6d,pvn3d,cosypose"
 
 
+_WITH_UNKNOWN = "mv6d,pvn3d,cosypose,cosypose-unknown"
 EXPERIMENTS: tuple[Experiment, ...] = (
-    Experiment("fixcam", "FixCam, held-out test scenes", "data/mv-ycb-fixcam", "test", "3", "true"),
-    Experiment("wigglecam_nominal", "WiggleCam, nominal camera poses given", "data/mustshow-wigglecam", "all", "3", "nominal"),
-    Experiment("wigglecam_true", "WiggleCam, true camera poses given", "data/mustshow-wigglecam", "all", "3", "true"),
-    Experiment("fixcam_paired", "FixCam cameras on the WiggleCam scenes' layouts", "data/mustshow-fixcam", "all", "3", "true"),
+    Experiment("fixcam", "FixCam, held-out test scenes", "data/mv-ycb-fixcam", "test", "3", "true", _WITH_UNKNOWN),
+    Experiment("wigglecam_nominal", "WiggleCam, nominal camera poses given", "data/mustshow-wigglecam", "all", "3", "nominal", _WITH_UNKNOWN),
+    Experiment("wigglecam_true", "WiggleCam, true camera poses given", "data/mustshow-wigglecam", "all", "3", "true", _WITH_UNKNOWN),
+    Experiment("fixcam_paired", "FixCam cameras on the WiggleCam scenes' layouts", "data/mustshow-fixcam", "all", "3", "true", _WITH_UNKNOWN),
     Experiment("movingcam", "MovingCam, held-out test scenes, 1-4 views", "data/mv-ycb-movingcam", "test", "1,2,3,4", "true"),
 )  # fmt: skip
 
@@ -167,16 +168,48 @@ def _paired_bootstrap_se(run_a: dict, run_b: dict, key: str = "add_or_adds_m", r
 
 def _side_by_side(doc: dict, paper: dict[str, tuple[float, ...]]) -> str:
     ours = [("pvn3d (ours, 1 view)", _run(doc, "pvn3d", 3)), ("cosypose (ours, known cams)", _run(doc, "cosypose", 3)),
+            ("cosypose-unknown (ours, unknown cams)", _run(doc, "cosypose-unknown", 3)),
             ("mv6d (ours, 3 views)", _run(doc, "mv6d", 3))]  # fmt: skip
-    cols = ["PVN3D (1 view)", "pvn3d (ours, 1 view)", "CosyPose (unknown cams)", "CosyPose (known cams)",
-            "cosypose (ours, known cams)", "MV6D (3 views)", "mv6d (ours, 3 views)"]  # fmt: skip
-    by_name = dict(ours)
+    cols = ["PVN3D (1 view)", "pvn3d (ours, 1 view)", "CosyPose (unknown cams)", "cosypose-unknown (ours, unknown cams)",
+            "CosyPose (known cams)", "cosypose (ours, known cams)", "MV6D (3 views)", "mv6d (ours, 3 views)"]  # fmt: skip
+    by_name = {name: run for name, run in ours if run is not None}
+    cols = [c for c in cols if c in by_name or c in paper]
     lines = ["| ALL (pooled) | " + " | ".join(cols) + " |", "|:--|" + "--:|" * len(cols)]
     for i, (name, key) in enumerate(zip(METRIC_NAMES, METRIC_KEYS)):
         cells = [f"**{_fmt(_all(by_name[c], key))}**" if c in by_name else f"{paper[c][i]:.1f}" for c in cols]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines.append("| objects | " + " | ".join(str(by_name[c]["report"]["all"]["count"]) if c in by_name else "" for c in cols) + " |")
     return "\n".join(lines) + "\n"
+
+
+def _camera_summary(run: dict | None) -> str:
+    """One paragraph on cosypose-unknown's estimated relative camera poses (the run's ``scene_extra``)."""
+    import numpy as np
+
+    entries = [] if run is None else [p for e in run.get("scene_extra", []) for p in e.get("camera_poses", [])]
+    if not entries:
+        return ""
+    est = [p for p in entries if p["estimated"]]
+    text = (f"cosypose-unknown estimated {len(est)} of the {len(entries)} non-reference camera poses; the other "
+            f"{len(entries) - len(est)} views were dropped (too few agreeing objects), so their candidates were not used")  # fmt: skip
+    if est:
+        t_mm = np.array([p["t_err_m"] for p in est]) * 1000.0
+        r_deg = np.array([p["rot_err_deg"] for p in est])
+        h_mm = np.array([p["hypothesis_t_err_m"] for p in est]) * 1000.0
+        h_deg = np.array([p["hypothesis_rot_err_deg"] for p in est])
+        text += (f". Against the true poses, the kept estimates are off by a median {np.median(t_mm):.0f} mm / "
+                 f"{np.median(r_deg):.1f}° (90th percentile {np.percentile(t_mm, 90):.0f} mm / {np.percentile(r_deg, 90):.1f}°) "
+                 f"after the joint fit, against {np.median(h_mm):.0f} mm / {np.median(h_deg):.1f}° for the best single-pair "
+                 "hypothesis alone (errors of the camera centre, which stands far from the objects)")  # fmt: skip
+        if np.median(r_deg) > 20.0:
+            text += ": most kept poses are wrong, not merely imprecise (a wrong hypothesis that two objects agreed with)"
+    given = [p for p in entries if p["given_t_err_m"] > 0]
+    if given:
+        g_mm = np.array([p["given_t_err_m"] for p in given]) * 1000.0
+        g_deg = np.array([p["given_rot_err_deg"] for p in given])
+        text += (f"; the nominal poses given to the other methods are off by a median {np.median(g_mm):.0f} mm / "
+                 f"{np.median(g_deg):.1f}°")  # fmt: skip
+    return text + ".\n"
 
 
 def _ordering(doc: dict, views: int, key: str = "adds_or_add_auc") -> str:
@@ -190,7 +223,7 @@ def _drop_table(fix: dict, wig: dict) -> str:
         "| ALL, ADD(-S) AUC / ADD-S AUC | FixCam cameras | WiggleCam, nominal poses given | change (± s.e.) |",
         "|:--|--:|--:|--:|",
     ]
-    for m in ("mv6d", "cosypose", "pvn3d"):
+    for m in ("mv6d", "cosypose", "cosypose-unknown", "pvn3d"):
         a, b = _run(fix, m, 3), _run(wig, m, 3)
         if a is None or b is None:
             continue
@@ -281,8 +314,16 @@ def render(args: Args) -> Path:
         "every view, each view's candidates moved into the reference frame with the GIVEN camera pose, "
         "matched across views by centre distance, then one object-level robust fit of the model keypoints "
         "to all views' voted keypoints (Huber-weighted Kabsch, leave-one-out outlier views dropped); an "
-        "object seen by one view keeps its single-view pose. The unknown-camera-poses variant was not "
-        "built, so its paper column has no counterpart here.\n",
+        "object seen by one view keeps its single-view pose.\n",
+        "- **cosypose-unknown** is the paper's \"CosyPose, unknown camera poses\" column, rebuilt: the same "
+        "single-view runs, but no camera pose is used: each view's pose relative to the reference camera is "
+        "estimated from the object candidates (CosyPose's object-level scene consistency, with one instance "
+        "per class: every class seen in both views makes a hypothesis from its candidate pair, scored by how "
+        "many classes it brings within 5 cm; the best is refined by a robust joint fit over those objects' "
+        "voted keypoints; a view with fewer than 2 agreeing objects is dropped), then the same matching and "
+        "refinement as cosypose. Unlike CosyPose, each view is related to the reference view directly (no "
+        "scene-level bundle adjustment over all view pairs). The JSON documents hold, per scene, the "
+        "estimated camera poses and their errors against the true ones (`scene_extra`).\n",
         "- The view list of V views is cameras 0..V-1 of every scene (camera 0 is the reference frame). "
         "Every method is scored on the same objects: those with at least one visible pixel in a listed "
         "view, so pvn3d fails the objects its single view does not see (as in the paper's comparison). A "
@@ -317,6 +358,7 @@ def render(args: Args) -> Path:
         d = docs["fixcam"]
         md += [f"{scenes(d)}. Bold: measured here; the rest: the paper.\n", _side_by_side(d, PAPER_TABLES["fixcam"]),
                f"Measured ordering by ADD(-S) AUC: {_ordering(d, 3)} (paper: MV6D > CosyPose > PVN3D).\n",
+               _camera_summary(_run(d, "cosypose-unknown", 3)),
                commands("fixcam"), plots("fixcam", "FixCam test scenes")]  # fmt: skip
     else:
         md.append(f"Not run ({meta.get('fixcam', {}).get('skipped', 'no JSON')}).\n")
@@ -329,6 +371,7 @@ def render(args: Args) -> Path:
                "poses, and every method is given the nominal ones.\n",
                _side_by_side(d, PAPER_TABLES["wigglecam"]),
                f"Measured ordering by ADD(-S) AUC: {_ordering(d, 3)} (paper: MV6D > CosyPose > PVN3D).\n",
+               _camera_summary(_run(d, "cosypose-unknown", 3)),
                commands("wigglecam_nominal"), plots("wigglecam_nominal", "WiggleCam, nominal poses")]  # fmt: skip
         if "fixcam_paired" in docs:
             md += ["**The drop from FixCam**, on the same 20 object layouts (`data/mustshow-fixcam` has the "
@@ -336,7 +379,9 @@ def render(args: Args) -> Path:
                    commands("fixcam_paired")]  # fmt: skip
         if "wigglecam_true" in docs:
             t = docs["wigglecam_true"]
-            md += ["With the TRUE (wiggled) camera poses given instead:\n", summary_table([_run(t, m, 3) for m in ("mv6d", "cosypose", "pvn3d")]),
+            true_runs = [r for r in (_run(t, m, 3) for m in ("mv6d", "cosypose", "cosypose-unknown", "pvn3d")) if r is not None]
+            md += ["With the TRUE (wiggled) camera poses given instead (cosypose-unknown uses no given pose, so it "
+                   "equals its run above):\n", summary_table(true_runs),
                    commands("wigglecam_true"), plots("wigglecam_true", "WiggleCam, true poses")]  # fmt: skip
     else:
         md.append("Not run.\n")
@@ -403,24 +448,28 @@ def _discussion(docs: dict[str, dict], step: int) -> str:
                 "explanation (a better checkpoint, rerun with the same command, would test it). "
             )
         parts.append("\n\n")
+    parts.append(_unknown_cams_discussion(docs))
     if "wigglecam_nominal" in docs and "fixcam_paired" in docs:
         w, f = docs["wigglecam_nominal"], docs["fixcam_paired"]
         drops = {}
-        for k in ("mv6d", "cosypose", "pvn3d"):
+        for k in ("mv6d", "cosypose", "cosypose-unknown", "pvn3d"):
+            if _run(f, k, 3) is None or _run(w, k, 3) is None:
+                continue  # a method that was not run (e.g. an older JSON without cosypose-unknown)
             a, b = _all(_run(f, k, 3), "adds_or_add_auc"), _all(_run(w, k, 3), "adds_or_add_auc")
             drops[k] = None if a is None or b is None else b - a
         parts.append(
             "WiggleCam with nominal poses, against the same 20 layouts seen by the exact FixCam rig: ADD(-S) "
             "AUC changes by " + ", ".join(f"{k} {_fmt(v) if v is None else f'{v:+.1f}'}" for k, v in drops.items())
-            + " (paper: MV6D -1.8, CosyPose known cams -1.2, PVN3D -0.9; standard errors in the table). "
+            + " (paper: MV6D -1.8, CosyPose known cams -1.2, CosyPose unknown cams -1.4, PVN3D -0.9; standard errors "
+            "in the table). "
             "Our rig moves every camera by 3 cm per axis (std) off its nominal pose, which misplaces the "
             "other views' points (mv6d) or candidates (cosypose) by several cm in the reference frame, "
             "probably more than the paper's \"slight\" deviation, and the checkpoint was trained with true "
             "poses only; so larger drops than the paper's are expected. "
             + ("cosypose, which moves each view's whole candidate with the wrong pose, loses more than mv6d. "
-               if drops["cosypose"] is not None and drops["mv6d"] is not None and drops["cosypose"] < drops["mv6d"] else "")
-            +             "pvn3d is given no camera pose, so its change comes only from the moved cameras seeing the "
-            "scenes differently. "
+               if drops.get("cosypose") is not None and drops.get("mv6d") is not None and drops["cosypose"] < drops["mv6d"] else "")
+            + ("pvn3d and cosypose-unknown use no camera pose" if "cosypose-unknown" in drops else "pvn3d is given no camera pose")
+            + ", so their change comes only from the moved cameras seeing the scenes differently. "
         )
         wm = _all(_run(w, "mv6d", 3), "adds_or_add_auc")
         others = [_all(_run(w, k, 3), "adds_or_add_auc") for k in ("cosypose", "pvn3d")]
@@ -446,6 +495,51 @@ def _discussion(docs: dict[str, dict], step: int) -> str:
             + " Its 1-view column is identical to pvn3d's by construction (the same network on the same view).\n"
         )
     return "".join(parts)
+
+
+def _unknown_cams_discussion(docs: dict[str, dict]) -> str:
+    """cosypose-unknown against cosypose (known cams) and pvn3d, every claim read off the numbers."""
+    import numpy as np
+
+    rows = []
+    for name, paper in (("fixcam", (82.4, 84.6)), ("wigglecam_nominal", (81.0, 83.4))):
+        d = docs.get(name)
+        unknown = None if d is None else _run(d, "cosypose-unknown", 3)
+        if unknown is None:
+            continue
+        u, k, p = (_all(_run(d, m, 3), "adds_or_add_auc") for m in ("cosypose-unknown", "cosypose", "pvn3d"))
+        label = "FixCam" if name == "fixcam" else "WiggleCam"
+        rows.append((label, u, k, p, paper, unknown))
+    if not rows:
+        return ""
+    text = "With the camera poses estimated from the objects, cosypose-unknown reaches an ADD(-S) AUC of " + "; ".join(
+        f"{_fmt(u)} on {label} (cosypose with known cameras {_fmt(k)}, pvn3d {_fmt(p)}; paper: CosyPose unknown "
+        f"cams {paper[0]:.1f}, known cams {paper[1]:.1f})" for label, u, k, p, paper, _ in rows
+    ) + ". "
+    below = [label for label, u, _, p, _, _ in rows if u is not None and p is not None and u < p]
+    if below:
+        text += f"That is below even the single view on {' and '.join(below)}. "
+    label, u, k, p, _, run = rows[0]
+    entries = [c for e in run.get("scene_extra", []) for c in e.get("camera_poses", [])]
+    if entries:
+        kept = [c for c in entries if c["estimated"]]
+        hyp = [c["hypothesis_t_err_m"] for c in entries if c["hypothesis_t_err_m"] is not None]
+        text += (f"On {label}, {len(kept)} of {len(entries)} non-reference views got a camera pose; the best single-pair "
+                 f"hypothesis of a view was off by a median {np.median(hyp) * 100:.0f} cm. ")  # fmt: skip
+        if len(kept) < len(entries) / 2:
+            text += (
+                "A single-pair hypothesis inherits the full rotation error of the two candidates it is made of, and "
+                "this checkpoint's rotations are poor (the ADD(-S) numbers above), so a hypothesis rarely brings a "
+                "second object within the gate and most views are dropped: the method then mostly falls back to the "
+                "reference view's single-view poses, and a view accepted because two objects agreed by chance "
+                "misplaces every candidate it contributes. "
+            )
+        if u is not None and p is not None and k is not None and u < k:
+            text += (
+                f"It stays below the known-camera variant, as in the paper, by {k - u:.1f} points on {label} against "
+                "the paper's 2.2 (the paper's single-view PVN3D gives rotations good enough to relate the cameras). "
+            )
+    return text + "\n\n"
 
 
 def main(args: Args) -> None:

@@ -1,8 +1,10 @@
 """Evaluation of MV6D and its baselines as in the paper's Tables I-III (``mv6d eval``).
 
-- ``methods``: ``estimate_poses`` for ``mv6d``, ``pvn3d`` (reference view alone) and ``cosypose``
-  (single-view candidates of every view fused with known camera poses).
-- ``cosypose``: the candidate matching and the robust object-level refinement.
+- ``methods``: ``estimate_poses`` for ``mv6d``, ``pvn3d`` (reference view alone), ``cosypose``
+  (single-view candidates of every view fused with known camera poses) and ``cosypose-unknown``
+  (the same with the relative camera poses estimated from the object candidates).
+- ``cosypose``: the candidate matching, the robust object-level refinement and the camera-pose
+  estimation from matched objects.
 - ``runner``: scenes x methods x view counts -> the eval JSON document.
 - ``report``: Markdown tables in the paper's layouts; ``plots``: accuracy-threshold curves;
   ``bop_csv``: the BOP results format.

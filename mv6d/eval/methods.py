@@ -9,6 +9,11 @@
   moved into the reference frame with its given camera pose, matched across views and refined
   jointly (``mv6d.eval.cosypose``), with known camera poses (the paper's "CosyPose, known camera
   poses" column).
+- ``cosypose-unknown``: the same single-view runs, but the camera poses are NOT used: each view's
+  pose relative to the reference view is estimated from the object candidates themselves
+  (``mv6d.eval.cosypose.fuse_unknown_cameras``; the paper's "CosyPose, unknown camera poses"
+  column), then fused as ``cosypose``. Its :attr:`MethodEstimate.extra` holds the estimated
+  relative camera poses and their errors against the true ones (and the given ones' errors).
 
 Every estimate is in the reference frame: the TRUE camera frame of the first listed view, where
 the ground truth lives (``mv6d.data.dataset``). Single-view samples are built with the same
@@ -18,23 +23,33 @@ random streams whoever asks for them (``sample_seed_sequence(seed, 0, scene, (ca
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
 
 from mv6d.data.dataset import LoaderConfig, build_sample, label_of_obj_id, sample_seed_sequence
 from mv6d.data.format import SceneRecord
-from mv6d.eval.cosypose import Candidate, FusionConfig, fuse_object
-from mv6d.geometry.se3 import compose, invert_transform, perturb_transform, transform_points
+from mv6d.eval.cosypose import (
+    CameraPoseConfig,
+    Candidate,
+    FusionConfig,
+    Observation,
+    RelativePoseEstimate,
+    fuse_object,
+    fuse_unknown_cameras,
+)
+from mv6d.geometry.se3 import compose, invert_transform, perturb_transform, rotation_angle_rad, transform_points
 from mv6d.inference import InferenceConfig, Trace, run_inference
 from mv6d.train.trainer import ModelInfo
 
-__all__ = ["METHODS", "MethodEstimate", "SingleViewCache", "estimate_poses", "given_camera_poses"]
+__all__ = ["METHODS", "MethodEstimate", "SingleViewCache", "camera_pose_report", "estimate_poses", "given_camera_poses"]
 
-METHODS: tuple[str, ...] = ("mv6d", "pvn3d", "cosypose")
+METHODS: tuple[str, ...] = ("mv6d", "pvn3d", "cosypose", "cosypose-unknown")
 
 _NOTES = {
     "mv6d": "MV6D: the network on all {n} listed views, fused with the given camera poses",
@@ -42,6 +57,11 @@ _NOTES = {
     "trained single-view network)",
     "cosypose": "CosyPose stand-in with known camera poses: the single-view run on each of the "
     "{n} views, candidates matched across views and refined jointly (robust keypoint fit)",
+    "cosypose-unknown": "CosyPose stand-in with UNKNOWN camera poses: the single-view run on each of the "
+    "{n} views, each view's pose relative to the reference view estimated from the object candidates "
+    "(one hypothesis per shared class, scored by the classes it brings within the gate, then a joint "
+    "robust keypoint fit; views with fewer than 2 agreeing objects dropped), then matched and "
+    "refined as cosypose",
 }
 
 
@@ -59,6 +79,9 @@ class MethodEstimate:
     scores: dict[int, float] = field(default_factory=dict)
     """obj_id -> confidence in 0..1 of each found object (mean segmentation probability of the
     points that voted), for the BOP results file."""
+    extra: dict[str, Any] = field(default_factory=dict)
+    """Method-specific diagnostics, JSON-serialisable (``cosypose-unknown``: ``"camera_poses"``,
+    one entry per listed view, see :func:`camera_pose_report`); empty for the other methods."""
 
 
 @dataclass(frozen=True)
@@ -185,6 +208,7 @@ def estimate_poses(
     inference_cfg: InferenceConfig,
     cache: SingleViewCache | None = None,
     fusion_cfg: FusionConfig = FusionConfig(),
+    camera_cfg: CameraPoseConfig = CameraPoseConfig(),
 ) -> MethodEstimate:
     """Estimate every object's pose in one scene with one method (see the module docstring).
 
@@ -197,8 +221,10 @@ def estimate_poses(
         loader_cfg: sample construction: points per view (the network's), which camera poses
             are given (true / nominal) and their noise.
         inference_cfg: voting and fitting settings.
-        cache: single-view runs of this scene to reuse (``pvn3d``, ``cosypose``); None for none.
-        fusion_cfg: matching and refinement settings of ``cosypose``.
+        cache: single-view runs of this scene to reuse (``pvn3d``, ``cosypose``,
+            ``cosypose-unknown``); None for none.
+        fusion_cfg: matching and refinement settings of ``cosypose`` and ``cosypose-unknown``.
+        camera_cfg: camera pose estimation settings of ``cosypose-unknown``.
 
     Returns:
         The :class:`MethodEstimate`, poses in the reference frame.
@@ -224,26 +250,131 @@ def estimate_poses(
     n_kp = None if inference_cfg.use_centre_in_fit else -1  # the fit's correspondences
     poses: dict[int, np.ndarray | None] = {}
     scores: dict[int, float] = {}
-    for obj_id in runs[0].classes:
-        candidates = [
-            Candidate(
-                view=i,
-                T_ref_obj=compose(ref_to_cam[i], run.objects[obj_id].T_cam_obj),
-                keypoints_ref=transform_points(ref_to_cam[i], run.objects[obj_id].keypoints_cam)[:n_kp],
-                support=float(run.objects[obj_id].support),
-                score=run.objects[obj_id].score,
-            )
-            for i, run in enumerate(runs)
-            if obj_id in run.objects
-        ]
-        if not candidates:
-            poses[obj_id] = None
-            continue
-        fused = fuse_object(info.keypoints[obj_id][:n_kp], candidates, info.radius_m[obj_id], fusion_cfg)
-        poses[obj_id] = fused.T_ref_obj
-        scores[obj_id] = fused.score
+    extra: dict[str, Any] = {}
+    if method == "cosypose-unknown":
+        poses, scores, extra = _fuse_with_estimated_cameras(
+            scene, views, runs, info, n_kp, ref_to_cam, fusion_cfg, camera_cfg
+        )
+    else:
+        for obj_id in runs[0].classes:
+            candidates = [
+                Candidate(
+                    view=i,
+                    T_ref_obj=compose(ref_to_cam[i], run.objects[obj_id].T_cam_obj),
+                    keypoints_ref=transform_points(ref_to_cam[i], run.objects[obj_id].keypoints_cam)[:n_kp],
+                    support=float(run.objects[obj_id].support),
+                    score=run.objects[obj_id].score,
+                )
+                for i, run in enumerate(runs)
+                if obj_id in run.objects
+            ]
+            if not candidates:
+                poses[obj_id] = None
+                continue
+            fused = fuse_object(info.keypoints[obj_id][:n_kp], candidates, info.radius_m[obj_id], fusion_cfg)
+            poses[obj_id] = fused.T_ref_obj
+            scores[obj_id] = fused.score
     fusion_ms = (time.perf_counter() - fuse_start) * 1e3
     # Cached single-view runs count with their own time: the cost of the method, not of this call.
     single_ms = float(sum(r.timings_ms.get("total", 0.0) for r in runs))
     timings = {"single_view": single_ms, "fusion": fusion_ms, "total": single_ms + fusion_ms}
-    return MethodEstimate(poses, timings, notes, scores)
+    return MethodEstimate(poses, timings, notes, scores, extra)
+
+
+def _fuse_with_estimated_cameras(
+    scene: SceneRecord,
+    views: tuple[int, ...],
+    runs: Sequence[_ViewRun],
+    info: ModelInfo,
+    n_kp: int | None,
+    ref_to_cam: np.ndarray,
+    fusion_cfg: FusionConfig,
+    camera_cfg: CameraPoseConfig,
+) -> tuple[dict[int, np.ndarray | None], dict[int, float], dict[str, Any]]:
+    """``cosypose-unknown`` on the single-view runs: (poses, scores, extra)."""
+    observations = [
+        {
+            obj_id: Observation(o.T_cam_obj, o.keypoints_cam[:n_kp], float(o.support), o.score)
+            for obj_id, o in run.objects.items()
+        }
+        for run in runs
+    ]
+    classes = sorted(set().union(*(run.objects for run in runs)))
+    fused, cameras = fuse_unknown_cameras(
+        observations,
+        {c: info.keypoints[c][:n_kp] for c in classes},
+        {c: info.radius_m[c] for c in classes},
+        fusion_cfg,
+        camera_cfg,
+    )
+    poses = {obj_id: (fused[obj_id].T_ref_obj if obj_id in fused else None) for obj_id in runs[0].classes}
+    scores = {obj_id: fused[obj_id].score for obj_id in runs[0].classes if obj_id in fused}
+    # The TRUE relative poses serve only the error report, never the estimate.
+    T_true = compose(invert_transform(scene.T_world_cam[views[0]]), scene.T_world_cam[list(views)])
+    return poses, scores, {"camera_poses": camera_pose_report(views, cameras, T_true, ref_to_cam)}
+
+
+def _pose_errors(T_est: np.ndarray | None, T_true: np.ndarray) -> tuple[float | None, float | None]:
+    """(translation error metres, rotation error degrees) of ``T_est`` against ``T_true``."""
+    if T_est is None:
+        return None, None
+    t_err = float(np.linalg.norm(T_est[:3, 3] - T_true[:3, 3]))
+    return t_err, math.degrees(float(rotation_angle_rad(T_est[:3, :3], T_true[:3, :3])))
+
+
+def camera_pose_report(
+    view_list: Sequence[int],
+    estimates: Sequence[RelativePoseEstimate],
+    T_ref_cam_true: np.ndarray,
+    T_ref_cam_given: np.ndarray,
+) -> list[dict[str, Any]]:
+    """JSON entries of the estimated relative camera poses of ``cosypose-unknown``, one per
+    non-reference view, with their errors against the true poses.
+
+    Args:
+        view_list: camera indices, first = reference.
+        estimates: one :class:`RelativePoseEstimate` per listed view (``[0]`` the reference's).
+        T_ref_cam_true: ``(V, 4, 4)`` the true poses of the listed cameras in the reference frame.
+        T_ref_cam_given: ``(V, 4, 4)`` the poses the known-camera methods are given (true or
+            nominal, :func:`given_camera_poses`), whose errors are reported for comparison.
+
+    Returns:
+        Per view ``{"camera", "estimated", "T_ref_cam_est", "T_ref_cam_true", "t_err_m",
+        "rot_err_deg", "hypothesis_t_err_m", "hypothesis_rot_err_deg", "given_t_err_m",
+        "given_rot_err_deg", "inliers", "shared", "hypothesis_class", "residual_rms_m", "reason"}``;
+        the errors of a dropped view are None (translations in metres, rotations in degrees).
+    """
+    v = len(view_list)
+    true = np.asarray(T_ref_cam_true, dtype=np.float64)
+    given = np.asarray(T_ref_cam_given, dtype=np.float64)
+    if len(estimates) != v or true.shape != (v, 4, 4) or given.shape != (v, 4, 4):
+        raise ValueError(
+            f"estimates, T_ref_cam_true and T_ref_cam_given must hold one entry per listed view ({v}), "
+            f"got {len(estimates)}, {true.shape} and {given.shape}"
+        )
+    out = []
+    for i in range(1, v):
+        est = estimates[i]
+        t_err, r_err = _pose_errors(est.T_ref_cam, true[i])
+        h_t, h_r = _pose_errors(est.T_ref_cam_hypothesis, true[i])
+        g_t, g_r = _pose_errors(given[i], true[i])
+        out.append(
+            {
+                "camera": int(view_list[i]),
+                "estimated": est.T_ref_cam is not None,
+                "T_ref_cam_est": None if est.T_ref_cam is None else est.T_ref_cam.tolist(),
+                "T_ref_cam_true": true[i].tolist(),
+                "t_err_m": t_err,
+                "rot_err_deg": r_err,
+                "hypothesis_t_err_m": h_t,
+                "hypothesis_rot_err_deg": h_r,
+                "given_t_err_m": g_t,
+                "given_rot_err_deg": g_r,
+                "inliers": [int(c) for c in est.inliers],
+                "shared": [int(c) for c in est.shared],
+                "hypothesis_class": None if est.hypothesis_class is None else int(est.hypothesis_class),
+                "residual_rms_m": est.residual_rms_m,
+                "reason": est.reason,
+            }
+        )
+    return out

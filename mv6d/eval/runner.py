@@ -19,10 +19,14 @@ The JSON document (``mv6d eval --json``; the schema of ``notes/interfaces.md``):
                "objects": [{"scene_id", "view_list", "obj_id", "name", "found",
                             "add_m", "adds_m", "add_or_adds_m", "T_ref_obj_est", "T_ref_obj_gt",
                             "score", "time_s"}],
-               "failures": [{"scene_id", "error"}]}]}
+               "failures": [{"scene_id", "error"}],
+               "scene_extra": [{"scene_id", ...}]}]}
 
 ``score`` (0..1, null when not found) and ``time_s`` (the method's seconds on the scene) are
 extra fields for the BOP results file; ``report`` is null only for a run without any object.
+``scene_extra`` holds, per evaluated scene, a method's own diagnostics (``MethodEstimate.extra``;
+``cosypose-unknown``: ``"camera_poses"``, its estimated relative camera poses and their errors
+against the true ones); it is empty for methods without any.
 """
 
 from __future__ import annotations
@@ -49,7 +53,7 @@ from mv6d.data.format import (
     scene_dir,
 )
 from mv6d.data.generate import parse_scene_range
-from mv6d.eval.cosypose import FusionConfig
+from mv6d.eval.cosypose import CameraPoseConfig, FusionConfig
 from mv6d.eval.methods import METHODS, MethodEstimate, SingleViewCache, estimate_poses
 from mv6d.geometry.se3 import compose, invert_transform, make_transform
 from mv6d.inference import InferenceConfig
@@ -205,6 +209,7 @@ def evaluate_scenes(
     notes: Mapping[str, str] | None = None,
     fusion_cfg: FusionConfig = FusionConfig(),
     progress: bool = True,
+    camera_cfg: CameraPoseConfig = CameraPoseConfig(),
 ) -> dict[str, Any]:
     """Run every method at every view count on every scene; return the eval JSON document.
 
@@ -220,8 +225,9 @@ def evaluate_scenes(
         checkpoint: recorded in the document.
         split: recorded in the document.
         notes: extra text per method, appended to the method's own notes.
-        fusion_cfg: ``cosypose`` matching and refinement settings.
+        fusion_cfg: ``cosypose`` (and ``cosypose-unknown``) matching and refinement settings.
         progress: show a tqdm bar over the scenes.
+        camera_cfg: ``cosypose-unknown`` camera pose estimation settings.
 
     Returns:
         The document (module docstring), one run per (method, view count) in the given order.
@@ -240,7 +246,9 @@ def evaluate_scenes(
     root = Path(root)
     notes = dict(notes or {})
     runs = {
-        (m, v): {"method": m, "views": v, "notes": "", "report": None, "objects": [], "failures": []}
+        (m, v): {
+            "method": m, "views": v, "notes": "", "report": None, "objects": [], "failures": [], "scene_extra": [],
+        }  # fmt: skip
         for m in methods
         for v in counts
     }
@@ -276,8 +284,12 @@ def evaluate_scenes(
             T_ref_world = invert_transform(scene.T_world_cam[view_list[0]])
             counted = counted_objects(scene, view_list)
             try:
-                estimate = estimate_poses(m, model, scene, view_list, info, loader_cfg, inference_cfg, cache, fusion_cfg)
+                estimate = estimate_poses(
+                    m, model, scene, view_list, info, loader_cfg, inference_cfg, cache, fusion_cfg, camera_cfg
+                )
                 run["notes"] = estimate.notes
+                if estimate.extra:
+                    run["scene_extra"].append({"scene_id": scene_id, **estimate.extra})
             except Exception as exc:  # noqa: BLE001 - one method failing on one scene is a result
                 estimate = None
                 run["failures"].append({"scene_id": scene_id, "error": f"{m}: {type(exc).__name__}: {exc}"})
@@ -304,6 +316,7 @@ def evaluate_scenes(
         "points_per_view": loader_cfg.points_per_view,
         "inference": asdict(inference_cfg),
         "fusion": asdict(fusion_cfg),
+        "camera_estimation": asdict(camera_cfg),
         "object_rule": "objects with >= 1 visible pixel in a listed view; view list = cameras 0..views-1",
         "runs": out_runs,
     }
