@@ -98,10 +98,10 @@ class ModelConfig:
     deterministic)."""
     normalize_xyz: bool = False
     """Divide each group's centroid-relative coordinates by the ball radius (values in -1..1)
-    before the shared MLP. Off in the original PointNet++ (metres go in as they are); on for the
-    small CPU preset, where the few-centimetre offsets next to unit-scale RGB/normal features made
-    the geometry learn slowly (keypoint loss when fitting 80 fixed samples: 35.8 vs 39.4 mm after
-    400 steps)."""
+    before the shared MLP. Off in the original PointNet++ and in both presets (metres go in as they
+    are). Tried for the CPU preset, where few-centimetre offsets sit next to unit-scale RGB/normal
+    features: fitting 80 fixed samples it lowered the keypoint loss a little (35.8 vs 39.4 mm after
+    400 steps), but full training followed the same curve as without it."""
     sa_levels: tuple[SetAbstractionConfig, ...] = (
         SetAbstractionConfig(1 / 6, (0.0175, 0.025), (16, 32), ((16, 16, 32), (32, 32, 64))),
         SetAbstractionConfig(1 / 2, (0.025, 0.05), (16, 32), ((64, 64, 128), (64, 96, 128))),
