@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
+
+SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / "assets" / "checkpoints" / "mv6d_cpu_movingcam.pt"
 
 
 @pytest.fixture(autouse=True, scope="session")
@@ -32,3 +36,33 @@ def renderer():
     r = SceneRenderer()
     yield r
     r.close()
+
+
+@pytest.fixture(scope="session")
+def shipped_checkpoint() -> Path:
+    """The shipped cpu-preset checkpoint file."""
+    return SHIPPED_CHECKPOINT
+
+
+@pytest.fixture(scope="session")
+def shipped_model(shipped_checkpoint):
+    """The shipped network, loaded once per test process (inference restores its train flag)."""
+    from mv6d.train.checkpoint import load_model
+
+    return load_model(shipped_checkpoint)[0]
+
+
+@pytest.fixture(scope="session")
+def info(models):
+    """Keypoints, radii, metric points and names of the models (``model_info``)."""
+    from mv6d.train.trainer import model_info
+
+    return model_info(models)
+
+
+@pytest.fixture(scope="session")
+def movingcam_scene5(models, renderer):
+    """MovingCam scene 5, synthesized (4 views)."""
+    from mv6d.data.synth.scene import synthesize_scene
+
+    return synthesize_scene("movingcam", 5, models, renderer=renderer).to_record()

@@ -6,7 +6,6 @@ import dataclasses
 import logging
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,9 +27,6 @@ from workbench.layers import (
 )
 from workbench.pipeline import Perturbation, ScenePipeline
 from workbench.worker import LatestWorker
-
-REPO = Path(__file__).resolve().parents[1]
-CHECKPOINT = REPO / "assets" / "checkpoints" / "mv6d_cpu_movingcam.pt"
 
 
 # -- worker ---------------------------------------------------------------------------------------
@@ -112,18 +108,13 @@ def test_pose_to_viser_round_trip():
 
 
 @pytest.fixture(scope="module")
-def scene(models, renderer):
-    from mv6d.data.synth.scene import synthesize_scene
-
-    return synthesize_scene("movingcam", 5, models, renderer=renderer).to_record()
+def scene(movingcam_scene5):
+    return movingcam_scene5
 
 
 @pytest.fixture(scope="module")
-def pipeline(models):
-    from mv6d.train.checkpoint import load_model
-    from mv6d.train.trainer import model_info
-
-    return ScenePipeline(load_model(CHECKPOINT)[0], model_info(models))
+def pipeline(shipped_model, info):
+    return ScenePipeline(shipped_model, info)
 
 
 @pytest.fixture(scope="module")

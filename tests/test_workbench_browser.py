@@ -9,14 +9,11 @@ from __future__ import annotations
 
 import re
 import shutil
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-CHECKPOINT = REPO / "assets" / "checkpoints" / "mv6d_cpu_movingcam.pt"
 CHROMIUM_ARGS = [
     "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
     "--disable-sync", "--no-first-run",
@@ -24,17 +21,15 @@ CHROMIUM_ARGS = [
 
 
 @pytest.fixture(scope="module")
-def app_url(models, renderer):
+def app_url(models, renderer, shipped_model, info):
     import viser
 
     from mv6d.data.synth.scene import synthesize_scene
-    from mv6d.train.checkpoint import load_model
-    from mv6d.train.trainer import model_info
     from workbench.app import Workbench
     from workbench.pipeline import ScenePipeline
 
     scene = synthesize_scene("movingcam", 1, models, renderer=renderer).to_record()
-    pipeline = ScenePipeline(load_model(CHECKPOINT)[0], model_info(models))
+    pipeline = ScenePipeline(shipped_model, info)
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     wb = Workbench(server, pipeline, models, lambda _: scene, [1], 1, views=(0, 1, 2))
     assert wb.wait_ready(60)

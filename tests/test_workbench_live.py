@@ -18,23 +18,15 @@ import pytest
 from mv6d.data import format as fmt
 from workbench.pipeline import ScenePipeline
 
-REPO = Path(__file__).resolve().parents[1]
-CHECKPOINT = REPO / "assets" / "checkpoints" / "mv6d_cpu_movingcam.pt"
+
+@pytest.fixture(scope="module")
+def scene(movingcam_scene5):
+    return movingcam_scene5
 
 
 @pytest.fixture(scope="module")
-def scene(models, renderer):
-    from mv6d.data.synth.scene import synthesize_scene
-
-    return synthesize_scene("movingcam", 5, models, renderer=renderer).to_record()
-
-
-@pytest.fixture(scope="module")
-def pipeline(models):
-    from mv6d.train.checkpoint import load_model
-    from mv6d.train.trainer import model_info
-
-    return ScenePipeline(load_model(CHECKPOINT)[0], model_info(models))
+def pipeline(shipped_model, info):
+    return ScenePipeline(shipped_model, info)
 
 
 @pytest.fixture()

@@ -35,11 +35,8 @@ def dataset(models, renderer, tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def model_and_info(models):
-    from mv6d.train.checkpoint import load_model
-    from mv6d.train.trainer import model_info
-
-    return load_model(CHECKPOINT)[0], model_info(models)
+def model_and_info(shipped_model, info):
+    return shipped_model, info
 
 
 @pytest.fixture(scope="module")

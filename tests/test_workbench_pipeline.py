@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,9 +11,6 @@ import pytest
 from mv6d.geometry.se3 import invert_transform, matrix_to_rotvec, transform_points
 from mv6d.inference import InferenceConfig, run_inference
 from workbench.pipeline import Perturbation, ScenePipeline, perturbed_poses
-
-REPO = Path(__file__).resolve().parents[1]
-CHECKPOINT = REPO / "assets" / "checkpoints" / "mv6d_cpu_movingcam.pt"
 
 
 @pytest.fixture(scope="module")
@@ -25,17 +21,8 @@ def scene(models, renderer):
 
 
 @pytest.fixture(scope="module")
-def model():
-    from mv6d.train.checkpoint import load_model
-
-    return load_model(CHECKPOINT)[0]
-
-
-@pytest.fixture(scope="module")
-def info(models):
-    from mv6d.train.trainer import model_info
-
-    return model_info(models)
+def model(shipped_model):
+    return shipped_model
 
 
 def _pipeline(model, info, scene, **kwargs) -> ScenePipeline:
