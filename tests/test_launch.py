@@ -145,6 +145,14 @@ def test_live_flag_errors_are_one_line_and_exit_2(tmp_path, args, message):
     assert len(lines) == 1 and message in lines[0], out.stderr
 
 
+def _default_sigint() -> None:
+    """In a child before exec: SIGINT with its default disposition and not blocked."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
 def test_watch_serves_each_new_scene_of_a_folder(tmp_path, models, renderer):
     import signal
     import time
@@ -157,6 +165,9 @@ def test_watch_serves_each_new_scene_of_a_folder(tmp_path, models, renderer):
     proc = subprocess.Popen(
         [sys.executable, str(REPO / "launch.py"), "--watch", str(watch), "--port", "0", "--views", "0,1"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+        # An ignored or blocked SIGINT is inherited across exec; in the full suite the xdist worker
+        # had SIGINT masked by then and the child never saw the Ctrl-C: reset both in the child.
+        preexec_fn=_default_sigint,
     )  # fmt: skip
     try:
         record = synthesize_scene("fixcam", 9, models, renderer=renderer).to_record()
