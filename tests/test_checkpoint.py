@@ -142,6 +142,19 @@ def test_writes_are_atomic(tmp_path, batch, monkeypatch):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["latest.pt"]  # and no temp file is left
 
 
+def test_written_files_get_the_umask_permissions_not_0600(tmp_path, batch):
+    import os
+    import stat
+
+    model, opt, sched = _trained(batch, steps=1)
+    old = os.umask(0o027)
+    try:
+        path = save_checkpoint(tmp_path / "latest.pt", model, opt, sched, 1, 0, CFG)
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o640  # 0666 less the umask, as open() gives
+
+
 def test_damaged_files_give_errors_that_name_the_file(tmp_path, batch):
     model, opt, sched = _trained(batch, steps=1)
     good = save_checkpoint(tmp_path / "good.pt", model, opt, sched, 1, 0, CFG)

@@ -19,7 +19,6 @@ import json
 import logging
 import math
 import os
-import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from mv6d.metrics import ObjectResult, auc, share_below
+from mv6d.train.checkpoint import temp_file_beside
 
 __all__ = [
     "FailureCase",
@@ -644,7 +644,7 @@ def _write_json_atomic(path: Path, data: Any) -> None:
     """Write JSON to a temporary file beside ``path``, then rename it over ``path``."""
     text = json.dumps(data, indent=1, allow_nan=False) + "\n"  # NaN/inf are not JSON: fail loudly
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = temp_file_beside(path)
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)

@@ -51,6 +51,30 @@ CHECKPOINT_VERSION = 1
 _REQUIRED_KEYS = ("format", "version", "model", "optimizer", "scheduler", "step", "epoch", "model_config")
 
 
+def _umask() -> int:
+    """The process umask, read without changing it where Linux says it (os.umask sets it)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except OSError:
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def temp_file_beside(path: Path) -> tuple[int, str]:
+    """``(fd, name)`` of a new temporary file in ``path``'s folder, for a write-then-rename.
+
+    ``tempfile.mkstemp`` makes files 0600; the file gets the permissions a plain ``open`` would
+    give instead (0666 less the umask), so a renamed checkpoint or JSON is readable as usual.
+    """
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.fchmod(fd, 0o666 & ~_umask())
+    return fd, name
+
+
 class CheckpointError(ValueError):
     """A file that is not a usable mv6d checkpoint; the message names the file."""
 
@@ -166,7 +190,7 @@ def save_checkpoint(
         "extra": to_plain(dict(extra or {})),
     }
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp_name = temp_file_beside(path)
     try:
         with os.fdopen(fd, "wb") as f:
             torch.save(payload, f)
