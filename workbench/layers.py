@@ -192,7 +192,7 @@ def cluster_points(
         for the given objects present in the sample. Reference frame, metres; colours uint8.
     """
     pred, pred_c, gt, gt_c = [], [], [], []
-    gt_poses = {int(o): sample.T_ref_obj[k].double().numpy() for k, o in enumerate(sample.obj_ids.tolist())}
+    gt_poses = sample.ground_truth_poses(visible_only=False)
     for obj_id in obj_ids:
         obj = trace.objects[obj_id]
         if obj.keypoints is not None:

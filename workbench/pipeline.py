@@ -240,11 +240,7 @@ class ScenePipeline:
         timings.update({k: v for k, v in trace.timings_ms.items() if k != "total"})
 
         t_metrics = time.perf_counter()
-        gt = {
-            int(o): sample.T_ref_obj[k].double().numpy()
-            for k, o in enumerate(sample.obj_ids.tolist())
-            if bool(sample.visible[k])
-        }
+        gt = sample.ground_truth_poses()
         results = trace_to_results(trace, gt, self.info.points, scene.scene_id, self.info.names, self.info.symmetric)
         end = time.perf_counter()
         timings["metrics"] = (end - t_metrics) * 1e3

@@ -207,6 +207,15 @@ class MultiViewSample:
     def num_views(self) -> int:
         return len(self.view_list)
 
+    def ground_truth_poses(self, visible_only: bool = True) -> dict[int, np.ndarray]:
+        """``obj_id -> (4, 4)`` float64 ground-truth pose in the reference frame, for the objects
+        this sample sees (``visible``), or for every object of the scene."""
+        return {
+            int(o): self.T_ref_obj[k].double().numpy()
+            for k, o in enumerate(self.obj_ids.tolist())
+            if bool(self.visible[k]) or not visible_only
+        }
+
 
 @dataclass
 class MultiViewBatch:

@@ -328,11 +328,7 @@ def evaluate(
     results: dict[int, list[ObjectResult]] = {}
     for index in range(len(dataset)):
         sample = dataset[index]
-        gt = {
-            int(o): sample.T_ref_obj[k].double().numpy()
-            for k, o in enumerate(sample.obj_ids.tolist())
-            if sample.visible[k]
-        }
+        gt = sample.ground_truth_poses()
         if not gt:
             continue
         with autocast or contextlib.nullcontext():
