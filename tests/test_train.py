@@ -320,6 +320,34 @@ def test_run_files_and_refusals(three_view_data, tmp_path, tiny_presets):
     assert load_checkpoint(cfg.out / CHECKPOINT_NAME)["step"] == 2
 
 
+def test_init_from_starts_a_new_run_from_a_checkpoints_weights(three_view_data, tmp_path, tiny_presets, capsys):
+    first = dataclasses.replace(_resume_config(three_view_data, tmp_path / "first"), steps=2, eval_every=0)
+    train(first)
+    start = load_checkpoint(first.out / CHECKPOINT_NAME)
+
+    # zero steps of the new run would be its initial weights: check them through a 1-step run
+    # at a negligible rate, so the weights move only by Adam's first tiny step
+    tuned = dataclasses.replace(first, out=tmp_path / "tuned", init_from=first.out / CHECKPOINT_NAME,
+                                steps=1, base_lr=1e-12, max_lr=1e-12)  # fmt: skip
+    train(tuned)
+    after = load_checkpoint(tuned.out / CHECKPOINT_NAME)
+    assert after["step"] == 1 and after["scheduler"]["last_epoch"] == 1  # a fresh step count and schedule
+    weights = [name for name, v in start["model"].items() if v.is_floating_point() and "running_" not in name]
+    moved = [name for name in weights if not torch.allclose(start["model"][name], after["model"][name], atol=1e-6)]
+    assert weights and moved == []  # (batch-norm statistics do move in a training step)
+    # negative control: a random start differs from the first run's weights
+    fresh = dataclasses.replace(tuned, out=tmp_path / "fresh", init_from=None, seed=7)
+    train(fresh)
+    other = load_checkpoint(fresh.out / CHECKPOINT_NAME)["model"]
+    assert any(not torch.allclose(start["model"][name], other[name], atol=1e-6) for name in weights)
+
+    # another network, or no file: one clear line from the CLI
+    with pytest.raises(SystemExit, match="holds a model config that differs"):
+        cli_train(config="tiny", data=three_view_data, out=tmp_path / "c", init_from=first.out / CHECKPOINT_NAME)
+    with pytest.raises(SystemExit, match="--init-from checkpoint .*missing.pt does not exist"):
+        cli_train(config="tiny-random", data=three_view_data, out=tmp_path / "c", init_from=tmp_path / "missing.pt")
+
+
 def test_cli_checks_its_arguments(three_view_data, tmp_path, tiny_presets, capsys):
     presets = r"\['cpu', 'paper', 'tiny', 'tiny-random'\]"
     with pytest.raises(SystemExit, match=rf"unknown config 'huge'; choose one of {presets}"):

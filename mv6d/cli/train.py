@@ -28,6 +28,7 @@ def train(
     log_every: int = 50,
     num_workers: int = 2,
     seed: int = 0,
+    init_from: Path | None = None,
     amp: Literal["none", "bf16", "fp16"] = "none",
     device: str = "auto",
     progress: bool = True,
@@ -61,6 +62,8 @@ def train(
         log_every: Append the losses to metrics.jsonl every this many steps.
         num_workers: Data-loader worker processes per training process.
         seed: Seed of the weights, the batch order and the samples' random draws.
+        init_from: Start from this checkpoint's weights (fine-tuning; a fresh optimiser, schedule
+            and step count). Its network must be the --config preset.
         amp: Mixed precision on CUDA: none, bf16 or fp16 (ignored on the CPU).
         device: auto (CUDA where available), cpu, cuda or cuda:N.
         progress: Show a progress bar.
@@ -80,6 +83,8 @@ def train(
     checkpoint = Path(out) / CHECKPOINT_NAME
     if resume and not checkpoint.is_file():
         raise SystemExit(f"mv6d train: cannot resume, {checkpoint} does not exist")
+    if init_from is not None and not Path(init_from).is_file():
+        raise SystemExit(f"mv6d train: --init-from checkpoint {init_from} does not exist")
     if not resume and checkpoint.exists():
         raise SystemExit(
             f"mv6d train: {checkpoint} already exists; pass --resume to continue that run or choose another --out"
@@ -90,9 +95,15 @@ def train(
             cycle_steps=cycle_steps, base_batch_size=batch_size, view_counts=view_counts,
             points_per_view=points_per_view, augment=augment, camera_poses=camera_poses, models_dir=models,
             eval_every=eval_every, eval_scenes=eval_scenes, checkpoint_every=checkpoint_every, log_every=log_every,
-            num_workers=num_workers, seed=seed, amp=amp, device=device, progress=progress,
+            num_workers=num_workers, seed=seed, init_from=None if init_from is None else Path(init_from),
+            amp=amp, device=device, progress=progress,
         )  # fmt: skip
         resolve_config(cfg)  # data layout and rig
+        if init_from is not None and not resume:
+            from mv6d.model.config import model_config
+            from mv6d.train.checkpoint import load_model
+
+            load_model(init_from, expected_cfg=model_config(config))  # unreadable, or another network
     except ValueError as exc:
         raise SystemExit(f"mv6d train: {exc}") from None
     path = run_training(cfg, resume=resume)

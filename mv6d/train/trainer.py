@@ -58,6 +58,7 @@ from mv6d.train import distributed as dist_utils
 from mv6d.train.checkpoint import (
     config_differences,
     load_checkpoint,
+    load_model,
     restore_training_state,
     rng_state,
     save_checkpoint,
@@ -147,6 +148,10 @@ class TrainConfig:
     """Data-loader worker processes per training process (0: load in the main process)."""
     seed: int = 0
     """Seed of the initial weights, the batch order and the samples' random draws."""
+    init_from: Path | None = None
+    """Start a NEW run from this checkpoint's network weights (fine-tuning); the optimiser, the
+    schedule and the step start afresh. Its model config must equal the preset's. None: random
+    initial weights (seeded)."""
     amp: Literal["none", "bf16", "fp16"] = "none"
     """Mixed precision on CUDA (autocast; fp16 with a gradient scaler); ignored on the CPU."""
     device: str = "auto"
@@ -198,7 +203,7 @@ class TrainConfig:
 
 RESUME_MAY_CHANGE: tuple[str, ...] = (
     "data", "out", "models_dir", "steps", "eval_every", "eval_scenes", "eval_split", "checkpoint_every", "log_every",
-    "num_workers", "device", "progress", "inference",
+    "num_workers", "device", "progress", "inference", "init_from",
 )  # fmt: skip
 """TrainConfig fields a resumed run may change; any other difference is refused (it would not
 continue the same run)."""
@@ -529,6 +534,9 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
     # model, optimiser, schedule (the same initial weights on every rank)
     _seed_everything(cfg.seed)
     model = MV6DNet(model_cfg).to(device)
+    if cfg.init_from is not None and ckpt is None:
+        # A resumed run already holds its weights; the initial ones matter only at step 0.
+        model.load_state_dict(load_model(cfg.init_from, expected_cfg=model_cfg)[0].state_dict())
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.max_lr)
     scheduler = cyclic_lr_scheduler(optimizer, cfg.base_lr, cfg.max_lr, cfg.cycle_steps)
     scaler = torch.amp.GradScaler("cuda", enabled=device.type == "cuda" and cfg.amp == "fp16")
