@@ -93,6 +93,10 @@ class Args:
     """Only render the page from the JSON files in --out."""
     only: tuple[str, ...] = ()
     """Run only these experiments (names: fixcam, wigglecam_nominal, wigglecam_true, fixcam_paired, movingcam)."""
+    summary: Path | None = None
+    """Also write the checkpoint's small evaluation JSON here (e.g.
+    assets/checkpoints/mv6d_cpu_movingcam.eval.json): the FixCam reports with 1 and 3 views and the
+    MovingCam ones with 1..4, read from the evaluations in --out."""
 
 
 def eval_command(exp: Experiment, checkpoint: Path, out: Path) -> list[str]:
@@ -542,10 +546,43 @@ def _unknown_cams_discussion(docs: dict[str, dict]) -> str:
     return text + "\n\n"
 
 
+def write_summary(args: Args, path: Path) -> Path:
+    """The shipped checkpoint's ``*.eval.json``: the mv6d reports per view count, and its run."""
+    from mv6d.train.checkpoint import load_checkpoint
+
+    ckpt = load_checkpoint(REPO / args.checkpoint if not args.checkpoint.is_absolute() else args.checkpoint)
+    train_cfg = ckpt["train_config"] or {}
+    summary: dict = {
+        "checkpoint": str(args.checkpoint),
+        "step": int(ckpt["step"]),
+        "train_steps_planned": train_cfg.get("steps"),
+        "init_from": train_cfg.get("init_from"),
+        "data": train_cfg.get("data"),
+    }
+    # FixCam: the model on the reference view alone (the pvn3d run) and on 3 views
+    for name, key, runs in (("fixcam", "fixcam_test", (("pvn3d", 3, 1), ("mv6d", 3, 3))),
+                            ("movingcam", "movingcam_test", tuple(("mv6d", v, v) for v in (1, 2, 3, 4)))):  # fmt: skip
+        doc_path = args.out / f"{name}.json"
+        if not doc_path.is_file():
+            continue
+        doc = json.loads(doc_path.read_text())
+        views = {}
+        for method, run_views, count in runs:
+            run = _run(doc, method, run_views)
+            if run is not None:
+                views[str(count)] = {"report": run["report"], "failures": run["failures"]}
+        summary[key] = {"data": doc["data"], "scenes": doc["scene_ids"], "camera_poses": doc["cameras"], "views": views}
+    path.write_text(json.dumps(summary, indent=1) + "\n")
+    print(f"wrote {path}")
+    return path
+
+
 def main(args: Args) -> None:
     if not args.skip_eval:
         run_experiments(args)
     render(args)
+    if args.summary is not None:
+        write_summary(args, args.summary)
 
 
 if __name__ == "__main__":
