@@ -1,7 +1,8 @@
 """Plot the training losses and periodic evaluations of runs (their metrics.jsonl) side by side.
 
-    python scripts/plot_training.py --runs shipped=assets/checkpoints/mv6d_cpu_movingcam.metrics.jsonl \
-        2048pts=runs/movingcam-cpu-2048/metrics.jsonl --out docs/training_curves.png
+    python scripts/plot_training.py --runs first=docs/experiments/movingcam-cpu.metrics.jsonl \
+        2048pts=runs/movingcam-cpu-2048/metrics.jsonl finetune=runs/finetune/metrics.jsonl@3300 \
+        --out docs/training_curves.png
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ import tyro
 @dataclass
 class Args:
     runs: tuple[str, ...]
-    """NAME=PATH pairs: a label and a run's metrics.jsonl."""
+    """NAME=PATH pairs: a label and a run's metrics.jsonl; NAME=PATH@STEPS shifts the run by STEPS
+    (a run started with --init-from from a checkpoint of that many steps)."""
     out: Path = Path("docs/training_curves.png")
     """PNG to write."""
     views: int = 3
@@ -46,15 +48,21 @@ def main(args: Args) -> None:
         if "=" not in spec:
             raise SystemExit(f"--runs entries must be NAME=PATH, got {spec!r}")
         name, path = spec.split("=", 1)
+        offset = 0
+        if "@" in path:
+            path, shift = path.rsplit("@", 1)
+            if not shift.isdigit():
+                raise SystemExit(f"--runs: the step offset after '@' must be an integer, got {shift!r}")
+            offset = int(shift)
         train, evals = _read(Path(path))
         if not train:
             raise SystemExit(f"{path} has no training records")
-        steps = [r["step"] for r in train]
+        steps = [offset + r["step"] for r in train]
         for i, key in enumerate(("keypoints", "centre")):
             values = [1000 * r[key] for r in train]
             axes[i].plot(steps, values, label=name)
             losses[i] += values[len(values) // 10 :]  # past the first drop
-        points = [(r["step"], r["views"][str(args.views)]) for r in evals if str(args.views) in r.get("views", {})]
+        points = [(offset + r["step"], r["views"][str(args.views)]) for r in evals if str(args.views) in r.get("views", {})]
         if points:
             axes[2].plot([s for s, _ in points], [v["adds_auc"] for _, v in points], "o-", label=f"{name} ADD-S")
             axes[2].plot([s for s, _ in points], [v["adds_or_add_auc"] for _, v in points], "s--", label=f"{name} ADD(-S)")
