@@ -58,14 +58,16 @@ def main(args: Args) -> None:
         if not train:
             raise SystemExit(f"{path} has no training records")
         steps = [offset + r["step"] for r in train]
+        colour = None  # one colour per run in every panel
         for i, key in enumerate(("keypoints", "centre")):
             values = [1000 * r[key] for r in train]
-            axes[i].plot(steps, values, label=name)
+            (line,) = axes[i].plot(steps, values, label=name, color=colour)
+            colour = line.get_color()
             losses[i] += values[len(values) // 10 :]  # past the first drop
         points = [(offset + r["step"], r["views"][str(args.views)]) for r in evals if str(args.views) in r.get("views", {})]
         if points:
-            axes[2].plot([s for s, _ in points], [v["adds_auc"] for _, v in points], "o-", label=f"{name} ADD-S")
-            axes[2].plot([s for s, _ in points], [v["adds_or_add_auc"] for _, v in points], "s--", label=f"{name} ADD(-S)")
+            axes[2].plot([s for s, _ in points], [v["adds_auc"] for _, v in points], "o-", color=colour, label=f"{name} ADD-S")
+            axes[2].plot([s for s, _ in points], [v["adds_or_add_auc"] for _, v in points], "s--", color=colour, label=f"{name} ADD(-S)")
     for ax, title in zip(axes, ("keypoint offset loss (mm, L1)", "centre offset loss (mm, L1)",
                                 f"AUC on 4 test scenes, {args.views} views")):  # fmt: skip
         ax.set_title(title)
