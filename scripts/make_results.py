@@ -308,8 +308,9 @@ def render(args: Args) -> Path:
         "`--skip-eval` only re-renders it from those JSON files.\n",
         "## What was measured, and how it differs from the paper's setup\n",
         f"- Checkpoint `{', '.join(checkpoints)}`. The shipped one is the `cpu` preset (1.24 M parameters, "
-        "1,024 points per view, half-resolution images), trained on CPU on 270 MovingCam scenes with 1-4 "
-        f"views, a snapshot at step {step:,} of {planned:,}; the paper's network is the full-size one trained on "
+        "1,024 points per view, half-resolution images), trained on CPU on MovingCam training scenes with 1-4 "
+        f"views in stages, each from the previous one's weights (`assets/checkpoints/README.md`); this file is "
+        f"step {step:,} of {planned:,} of its last stage. The paper's network is the full-size one trained on "
         "8,333 scenes per dataset on GPUs.\n",
         "- **pvn3d** is not a separately trained PVN3D: it is the same checkpoint run on the reference view "
         "alone (the MovingCam model was trained with 1..4 views, so it is a single-view model too, as the "
@@ -401,14 +402,14 @@ def render(args: Args) -> Path:
         md.append("Not run.\n")
 
     md.append("## Where and why the numbers differ from the paper's\n")
-    md.append(_discussion(docs, step))
+    md.append(_discussion(docs))
     out = args.docs / "results.md"
     out.write_text("\n".join(md))
     print(f"wrote {out}")
     return out
 
 
-def _discussion(docs: dict[str, dict], step: int) -> str:
+def _discussion(docs: dict[str, dict]) -> str:
     """The comparison with the paper, every claim read off the measured numbers."""
     parts = []
     if "fixcam" in docs:
@@ -420,12 +421,12 @@ def _discussion(docs: dict[str, dict], step: int) -> str:
             f"All our numbers are far below the paper's (FixCam mv6d: ADD(-S) AUC {m:.1f} vs 94.8, ADD-S AUC "
             f"{ms:.1f} vs 96.9, ADD(-S) < 2 cm {below:.1f}% vs 96.5%). The gap lies in the checkpoint, not "
             "the protocol (the metric code is checked against brute-force references in "
-            "`tests/test_eval_metrics.py`): a 1.24 M-parameter network, 1,024 points per view, "
-            f"{step:,} CPU "
-            "steps on 270 scenes, against the paper's full network trained on 8,333 scenes per dataset. "
+            "`tests/test_eval_metrics.py`): a 1.24 M-parameter network, 1,024 points per view, a few hours "
+            "of training on two CPU cores (`docs/experiments.md`), against the paper's full network trained "
+            "on 8,333 scenes per dataset. "
             f"ADD-S, which forgives a wrong rotation about a symmetric-looking shape, reaches {ms:.1f}, "
             f"while ADD (= ADD(-S) here, no class is symmetric) stays at {m:.1f}: the objects are found and "
-            "placed roughly, their rotations are not, so almost no object is within 2 cm in ADD.\n\n"
+            "placed roughly, most of their rotations are not, so few objects are within 2 cm in ADD.\n\n"
         )
         paper_order = m is not None and c is not None and p is not None and m > c > p
         parts.append(
