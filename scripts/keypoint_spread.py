@@ -21,7 +21,7 @@ import tyro
 
 from mv6d.data import format as fmt
 from mv6d.data.dataset import LoaderConfig, MultiViewDataset, collate_multiview
-from mv6d.data.models import load_object_models
+from mv6d.data.models import dataset_models_dir, load_object_models
 from mv6d.eval.keypoint_stats import keypoint_direction_stats
 from mv6d.train.checkpoint import load_model
 
@@ -44,7 +44,7 @@ class Args:
 
 def main(args: Args) -> None:
     model, cfg = load_model(args.checkpoint)
-    models_dir = args.models if args.models is not None else (args.data / "models" if (args.data / "models").is_dir() else None)
+    models_dir = args.models if args.models is not None else dataset_models_dir(args.data)
     scene_ids = fmt.load_split_json(args.data)[args.split][: args.scenes]
     if not scene_ids:
         raise SystemExit(f"{args.data} has no {args.split} scenes")

@@ -60,6 +60,14 @@ def info(models):
     return model_info(models)
 
 
+@pytest.fixture(scope="module")
+def pipeline(shipped_model, info):
+    """A ``ScenePipeline`` of the shipped network, fresh in every module (it caches CNN maps)."""
+    from workbench.pipeline import ScenePipeline
+
+    return ScenePipeline(shipped_model, info)
+
+
 @pytest.fixture(scope="session")
 def movingcam_scene5(models, renderer):
     """MovingCam scene 5, synthesized (4 views)."""

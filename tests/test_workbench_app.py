@@ -25,7 +25,7 @@ from workbench.layers import (
     vote_errors,
     vote_segments,
 )
-from workbench.pipeline import Perturbation, ScenePipeline
+from workbench.pipeline import Perturbation
 from workbench.worker import LatestWorker
 
 
@@ -110,11 +110,6 @@ def test_pose_to_viser_round_trip():
 @pytest.fixture(scope="module")
 def scene(movingcam_scene5):
     return movingcam_scene5
-
-
-@pytest.fixture(scope="module")
-def pipeline(shipped_model, info):
-    return ScenePipeline(shipped_model, info)
 
 
 @pytest.fixture(scope="module")

@@ -16,17 +16,11 @@ import numpy as np
 import pytest
 
 from mv6d.data import format as fmt
-from workbench.pipeline import ScenePipeline
 
 
 @pytest.fixture(scope="module")
 def scene(movingcam_scene5):
     return movingcam_scene5
-
-
-@pytest.fixture(scope="module")
-def pipeline(shipped_model, info):
-    return ScenePipeline(shipped_model, info)
 
 
 @pytest.fixture()

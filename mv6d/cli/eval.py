@@ -75,7 +75,7 @@ def eval_checkpoint(
     import torch
 
     from mv6d.data.dataset import LoaderConfig
-    from mv6d.data.models import load_object_models
+    from mv6d.data.models import dataset_models_dir, load_object_models
     from mv6d.eval.bop_csv import bop_estimates_of_run, write_bop_csv
     from mv6d.eval.plots import plot_accuracy_curves
     from mv6d.eval.report import format_document
@@ -95,7 +95,7 @@ def eval_checkpoint(
     trained = (stored.get("train_config") or {}).get("view_counts")
     step = stored.get("step")
     del stored
-    models_dir = models if models is not None else (Path(data) / "models" if (Path(data) / "models").is_dir() else None)
+    models_dir = models if models is not None else dataset_models_dir(data)
     info = model_info(load_object_models(models_dir))
     loader_cfg = LoaderConfig(points_per_view=points_per_view or cfg.points_per_view, camera_poses=cameras)
     single = f"single-view model: {Path(checkpoint).name} (step {step}, trained on view counts {trained})"

@@ -356,6 +356,12 @@ def load_object_model(obj_id: int, models_dir: Path | None = None) -> ObjectMode
     return _load_google(d, obj_id)
 
 
+def dataset_models_dir(data: Path | str) -> Path | None:
+    """A dataset's own ``DATA/models`` folder where it has one, else None (the project's models)."""
+    d = Path(data) / "models"
+    return d if d.is_dir() else None
+
+
 def load_object_models(models_dir: Path | None = None) -> list[ObjectModel]:
     """Load all 11 object models, in obj_id order (see :func:`load_object_model`).
 
