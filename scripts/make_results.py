@@ -285,7 +285,7 @@ def _training_progress(checkpoint: Path) -> tuple[int, int]:
 def render(args: Args) -> Path:
     sys.path.insert(0, str(REPO))
     from mv6d.eval.plots import CURVES, plot_accuracy_curves
-    from mv6d.eval.report import scene_id_summary, summary_table
+    from mv6d.eval.report import pose_error_table, scene_id_summary, summary_table
 
     meta_path = args.out / "meta.json"
     meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
@@ -363,6 +363,8 @@ def render(args: Args) -> Path:
         d = docs["fixcam"]
         md += [f"{scenes(d)}. Bold: measured here; the rest: the paper.\n", _side_by_side(d, PAPER_TABLES["fixcam"]),
                f"Measured ordering by ADD(-S) AUC: {_ordering(d, 3)} (paper: MV6D > CosyPose > PVN3D).\n",
+               "What the found objects' poses get wrong (ADD(-S) mixes rotation and translation; the last "
+               "column is chance level, a uniformly random rotation):\n", pose_error_table(d["runs"]),
                _camera_summary(_run(d, "cosypose-unknown", 3)),
                commands("fixcam"), plots("fixcam", "FixCam test scenes")]  # fmt: skip
     else:
@@ -396,7 +398,9 @@ def render(args: Args) -> Path:
     if "movingcam" in docs:
         d = docs["movingcam"]
         md += [f"{scenes(d)}. ALL row, ours (bold) and the paper's:\n", _table_iii_all(d),
-               "Per class, ours beside the paper's Table III:\n", _table_iii(d), commands("movingcam"),
+               "Per class, ours beside the paper's Table III:\n", _table_iii(d),
+               "Rotation and translation errors of the found objects, mv6d:\n",
+               pose_error_table([r for r in d["runs"] if r["method"] == "mv6d"]), commands("movingcam"),
                plots("movingcam", "MovingCam test scenes")]  # fmt: skip
     else:
         md.append("Not run.\n")
@@ -411,6 +415,8 @@ def render(args: Args) -> Path:
 
 def _discussion(docs: dict[str, dict]) -> str:
     """The comparison with the paper, every claim read off the measured numbers."""
+    from mv6d.eval.report import pose_error_stats
+
     parts = []
     if "fixcam" in docs:
         d = docs["fixcam"]
@@ -426,8 +432,18 @@ def _discussion(docs: dict[str, dict]) -> str:
             "on 8,333 scenes per dataset. "
             f"ADD-S, which forgives a wrong rotation about a symmetric-looking shape, reaches {ms:.1f}, "
             f"while ADD (= ADD(-S) here, no class is symmetric) stays at {m:.1f}: the objects are found and "
-            "placed roughly, most of their rotations are not, so few objects are within 2 cm in ADD.\n\n"
+            "placed roughly, most of their rotations are not, so few objects are within 2 cm in ADD."
         )
+        rot = pose_error_stats(_run(d, "mv6d", 3))
+        if rot["rot_median_deg"] is not None:
+            parts.append(
+                f" The found objects' rotations are off by a median {rot['rot_median_deg']:.0f}° "
+                f"({rot['rot_below_pct']:.1f}% within 15°), against 132° for a uniformly random rotation, while "
+                f"their translations are off by a median {rot['t_median_mm']:.0f} mm"
+                + (": the network has learned little orientation yet, so these AUCs mostly measure translation "
+                   "and object size." if rot["rot_median_deg"] > 60 else ".")
+            )
+        parts.append("\n\n")
         paper_order = m is not None and c is not None and p is not None and m > c > p
         parts.append(
             f"On FixCam we measure {_ordering(d, 3)} in ADD(-S) AUC: "

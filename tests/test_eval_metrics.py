@@ -2,7 +2,8 @@
 
 ADD and ADD-S by brute force with scipy's ``cdist`` on a few poses; AUC by the closed form of
 facts.md; the "< 2 cm" shares and the accuracy curve by counting; the ALL row pooled over objects
-and the MEAN row over classes with plain numpy; and the curves the plots draw.
+and the MEAN row over classes with plain numpy; the curves the plots draw; and the rotation and
+translation errors of the found objects with scipy, beside the chance level of random rotations.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import pytest
 from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation
 
+from mv6d.eval.report import pose_error_stats, pose_error_table, random_rotation_error_cdf
 from mv6d.eval.runner import report_of_run, run_distances
 from mv6d.metrics import accuracy_curve, auc, pose_errors, share_below
 
@@ -75,3 +77,37 @@ def test_pooled_all_and_mean_of_classes_rows():
     assert report_of_run({"objects": []}) is None
     with pytest.raises(ValueError, match="key must be"):
         run_distances({"objects": objects}, "add")
+
+
+def test_pose_error_stats_against_scipy_and_the_random_rotation_reference():
+    rng = np.random.default_rng(5)
+    n = 40
+    R_gt = Rotation.random(n, random_state=1)
+    R_est = Rotation.random(n, random_state=2)
+    t_gt = rng.uniform(-0.2, 0.2, (n, 3)) + [0, 0, 0.7]
+    t_est = t_gt + rng.normal(0, 0.02, (n, 3))
+    objects = []
+    for i in range(n):
+        T_gt, T_est = np.eye(4), np.eye(4)
+        T_gt[:3, :3], T_gt[:3, 3] = R_gt[i].as_matrix(), t_gt[i]
+        T_est[:3, :3], T_est[:3, 3] = R_est[i].as_matrix(), t_est[i]
+        missed = i % 10 == 0
+        objects.append({"T_ref_obj_gt": T_gt.tolist(), "T_ref_obj_est": None if missed else T_est.tolist()})
+    stats = pose_error_stats({"objects": objects})
+    kept = np.array([i % 10 != 0 for i in range(n)])
+    angles = np.degrees((R_est[kept] * R_gt[kept].inv()).magnitude())
+    t_mm = 1000 * np.linalg.norm(t_est[kept] - t_gt[kept], axis=1)
+    assert (stats["found"], stats["objects"]) == (kept.sum(), n)
+    assert stats["rot_median_deg"] == pytest.approx(np.median(angles), abs=1e-6)
+    assert stats["rot_p25_deg"] == pytest.approx(np.percentile(angles, 25), abs=1e-6)
+    assert stats["rot_below_pct"] == pytest.approx(100 * np.mean(angles < 15))
+    assert stats["t_median_mm"] == pytest.approx(np.median(t_mm), abs=1e-9)
+    assert stats["t_p75_mm"] == pytest.approx(np.percentile(t_mm, 75), abs=1e-9)
+    assert pose_error_stats({"objects": [{**objects[0], "T_ref_obj_est": None}]})["rot_median_deg"] is None
+    # The chance-level column: the CDF against 200,000 random rotations' angles.
+    sampled = Rotation.random(200_000, random_state=0).magnitude()
+    for deg in (15, 60, 101.2, 132.3, 170):
+        assert random_rotation_error_cdf(np.radians(deg)) == pytest.approx(np.mean(sampled < np.radians(deg)), abs=4e-3)
+    table = pose_error_table([{"method": "mv6d", "views": 3, "objects": objects}])
+    assert "| rotation error, median (deg) |" in table and "132.3 |" in table
+    assert f"{np.median(angles):.1f}" in table

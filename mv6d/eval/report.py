@@ -5,21 +5,42 @@
   numbers ("MEAN of classes"), under those names.
 - :func:`class_table`: Table III: one row per class, then ALL and MEAN of classes; ADD-S AUC and
   ADD(-S) AUC per run side by side.
-- :func:`format_document`: both, every run's full table (``AccuracyReport.to_markdown``) and the
+- :func:`pose_error_table`: rotation and translation errors of the found objects per run, from the
+  poses in the document: ADD(-S) mixes both, and a small object can score well with a wrong
+  rotation, so this shows which of the two fails.
+- :func:`format_document`: all of them, every run's full table (``AccuracyReport.to_markdown``) and the
   failures, as ``mv6d eval`` prints them.
 
-Every number is read from the runs' ``report`` entries, which ``runner`` computed from the
-per-object distances of the same document.
+The accuracy numbers are read from the runs' ``report`` entries, which ``runner`` computed from the
+per-object distances of the same document; the pose errors from its per-object poses.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import numpy as np
+from scipy.optimize import brentq
+
+from mv6d.geometry.se3 import rotation_angle_rad
 from mv6d.metrics import ALL_LABEL, MEAN_LABEL, AccuracyReport, AccuracyRow
 
-__all__ = ["class_table", "format_document", "report_from_dict", "run_label", "scene_id_summary", "summary_table"]
+__all__ = [
+    "class_table",
+    "format_document",
+    "pose_error_stats",
+    "pose_error_table",
+    "random_rotation_error_cdf",
+    "report_from_dict",
+    "run_label",
+    "scene_id_summary",
+    "summary_table",
+]
+
+ROTATION_THRESHOLD_DEG = 15.0
+"""The "rotation < 15 deg" column of :func:`pose_error_table`."""
 
 _METRICS: tuple[tuple[str, str], ...] = (
     ("adds_auc", "ADD-S AUC"),
@@ -102,6 +123,78 @@ def class_table(runs: Sequence[Mapping[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def pose_error_stats(run: Mapping[str, Any]) -> dict[str, float | int | None]:
+    """Rotation and translation errors of one run's found objects, from its stored poses.
+
+    Returns:
+        ``{"found": n, "objects": n_all, "rot_median_deg", "rot_p25_deg", "rot_below_pct"
+        (share of the found with a rotation error < ROTATION_THRESHOLD_DEG), "t_median_mm",
+        "t_p75_mm"}``; the error fields are None when nothing was found.
+    """
+    found = [o for o in run["objects"] if o["T_ref_obj_est"] is not None]
+    stats: dict[str, float | int | None] = {"found": len(found), "objects": len(run["objects"])}
+    if not found:
+        return {**stats, "rot_median_deg": None, "rot_p25_deg": None, "rot_below_pct": None,
+                "t_median_mm": None, "t_p75_mm": None}  # fmt: skip
+    T_est = np.array([o["T_ref_obj_est"] for o in found], dtype=np.float64)
+    T_gt = np.array([o["T_ref_obj_gt"] for o in found], dtype=np.float64)
+    rot_deg = np.degrees(rotation_angle_rad(T_est[:, :3, :3], T_gt[:, :3, :3]))
+    t_mm = 1000.0 * np.linalg.norm(T_est[:, :3, 3] - T_gt[:, :3, 3], axis=1)
+    return {
+        **stats,
+        "rot_median_deg": float(np.median(rot_deg)),
+        "rot_p25_deg": float(np.percentile(rot_deg, 25)),
+        "rot_below_pct": float(100.0 * np.mean(rot_deg < ROTATION_THRESHOLD_DEG)),
+        "t_median_mm": float(np.median(t_mm)),
+        "t_p75_mm": float(np.percentile(t_mm, 75)),
+    }
+
+
+def random_rotation_error_cdf(angle_rad: float) -> float:
+    """Share of uniformly random rotations within ``angle_rad`` of a fixed one: the angle's
+    density is ``(1 - cos a) / pi`` on ``[0, pi]``, so the CDF is ``(a - sin a) / pi``."""
+    a = min(max(float(angle_rad), 0.0), math.pi)
+    return (a - math.sin(a)) / math.pi
+
+
+def _random_rotation_quantile_deg(q: float) -> float:
+    return math.degrees(brentq(lambda a: random_rotation_error_cdf(a) - q, 0.0, math.pi))
+
+
+def pose_error_table(runs: Sequence[Mapping[str, Any]]) -> str:
+    """Rows: found objects, rotation error (median, 25th percentile, share < 15 deg) and
+    translation error (median, 75th percentile) of the found ones; one column per run, and a last
+    one with the rotation figures of a uniformly random rotation (chance level)."""
+    if not runs:
+        raise ValueError("runs must hold at least one run, got none")
+    stats = [pose_error_stats(r) for r in runs]
+    # What an estimator that knows nothing of the orientation would score, for comparison.
+    chance = {
+        "found": None, "objects": None, "rot_median_deg": _random_rotation_quantile_deg(0.5),
+        "rot_p25_deg": _random_rotation_quantile_deg(0.25),
+        "rot_below_pct": 100.0 * random_rotation_error_cdf(math.radians(ROTATION_THRESHOLD_DEG)),
+        "t_median_mm": None, "t_p75_mm": None,
+    }  # fmt: skip
+    rows = (
+        ("found / objects", lambda s: "" if s["found"] is None else f"{s['found']} / {s['objects']}"),
+        ("rotation error, median (deg)", lambda s: _num(s["rot_median_deg"])),
+        ("rotation error, 25th percentile (deg)", lambda s: _num(s["rot_p25_deg"])),
+        (f"rotation error < {ROTATION_THRESHOLD_DEG:g} deg (% of found)", lambda s: _num(s["rot_below_pct"])),
+        ("translation error, median (mm)", lambda s: _num(s["t_median_mm"])),
+        ("translation error, 75th percentile (mm)", lambda s: _num(s["t_p75_mm"])),
+    )
+    lines = [
+        "| Found objects | " + " | ".join(run_label(r) for r in runs) + " | uniformly random rotation |",
+        "|:--|" + "--:|" * (len(runs) + 1),
+    ]
+    lines += [f"| {name} | " + " | ".join(cell(s) for s in (*stats, chance)) + " |" for name, cell in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _num(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.1f}"
+
+
 def format_document(doc: Mapping[str, Any], full_tables: bool = True) -> str:
     """The Markdown that ``mv6d eval`` prints for an eval JSON document."""
     runs = doc["runs"]
@@ -113,6 +206,8 @@ def format_document(doc: Mapping[str, Any], full_tables: bool = True) -> str:
         "ALL = pooled over all objects (as the papers report); MEAN of classes = unweighted mean of "
         "the per-class numbers. AUC over 0..10 cm; a missed object counts as a failure.\n",
         summary_table(runs),
+        "Errors of the found objects (last column: what a uniformly random rotation scores):\n",
+        pose_error_table(runs),
         "Per class (AUC):\n",
         class_table(runs),
     ]
