@@ -36,13 +36,15 @@ class Experiment:
     views: str
     cameras: str
     methods: str = "mv6d,pvn3d,cosypose"
+    wigglecam_model: bool = False
+    """Run with ``--wigglecam-checkpoint`` where one is given (the paper trains a model per dataset)."""
 
 
 _WITH_UNKNOWN = "mv6d,pvn3d,cosypose,cosypose-unknown"
 EXPERIMENTS: tuple[Experiment, ...] = (
     Experiment("fixcam", "FixCam, held-out test scenes", "data/mv-ycb-fixcam", "test", "3", "true", _WITH_UNKNOWN),
-    Experiment("wigglecam_nominal", "WiggleCam, nominal camera poses given", "data/mustshow-wigglecam", "all", "3", "nominal", _WITH_UNKNOWN),
-    Experiment("wigglecam_true", "WiggleCam, true camera poses given", "data/mustshow-wigglecam", "all", "3", "true", _WITH_UNKNOWN),
+    Experiment("wigglecam_nominal", "WiggleCam, nominal camera poses given", "data/mustshow-wigglecam", "all", "3", "nominal", _WITH_UNKNOWN, True),
+    Experiment("wigglecam_true", "WiggleCam, true camera poses given", "data/mustshow-wigglecam", "all", "3", "true", _WITH_UNKNOWN, True),
     Experiment("fixcam_paired", "FixCam cameras on the WiggleCam scenes' layouts", "data/mustshow-fixcam", "all", "3", "true", _WITH_UNKNOWN),
     Experiment("movingcam", "MovingCam, held-out test scenes, 1-4 views", "data/mv-ycb-movingcam", "test", "1,2,3,4", "true"),
 )  # fmt: skip
@@ -85,6 +87,9 @@ METRIC_KEYS = ("adds_auc", "adds_or_add_auc", "adds_below_pct", "adds_or_add_bel
 class Args:
     checkpoint: Path = Path("assets/checkpoints/mv6d_cpu_movingcam.pt")
     """Checkpoint to evaluate."""
+    wigglecam_checkpoint: Path | None = None
+    """Checkpoint for the two WiggleCam experiments (the paper trains one model per dataset, the
+    WiggleCam one with the nominal poses); None: --checkpoint."""
     out: Path = Path("out/results")
     """Folder for the JSON documents, BOP CSV files and the run log."""
     docs: Path = Path("docs")
@@ -119,7 +124,8 @@ def run_experiments(args: Args) -> None:
             print(f"skip {exp.name}: {exp.data} is missing", flush=True)
             meta[exp.name] = {"skipped": f"{exp.data} is missing"}
             continue
-        cmd = eval_command(exp, args.checkpoint, args.out)
+        checkpoint = args.wigglecam_checkpoint if exp.wigglecam_model and args.wigglecam_checkpoint else args.checkpoint
+        cmd = eval_command(exp, checkpoint, args.out)
         print("$ " + shlex.join(cmd), flush=True)
         start = time.perf_counter()
         log = (args.out / f"{exp.name}.log").open("w")
@@ -282,6 +288,23 @@ def _training_progress(checkpoint: Path) -> tuple[int, int]:
     return int(ckpt["step"]), int(ckpt["train_config"]["steps"])
 
 
+def _wigglecam_model_text(checkpoint: Path) -> str:
+    """The bullet on the WiggleCam tables' own checkpoint, read off its stored training config."""
+    from mv6d.train.checkpoint import load_checkpoint
+
+    ckpt = load_checkpoint(REPO / checkpoint if not checkpoint.is_absolute() else checkpoint)
+    cfg = ckpt["train_config"] or {}
+    views = ", ".join(str(v) for v in cfg.get("view_counts") or ())
+    return (
+        f"- The WiggleCam tables (Table II, the true-pose run and the drop from FixCam's WiggleCam side) use "
+        f"`{checkpoint}`, as the paper trains a model per dataset: {int(ckpt['step']):,} steps on "
+        f"`{cfg.get('data')}` ({views} views, {cfg.get('camera_poses')} camera poses given), starting from "
+        f"`{cfg.get('init_from')}`. Every method of those tables runs that checkpoint (pvn3d on the "
+        "reference view alone, cosypose on each view). Its training scenes have other object layouts than "
+        "the 20 evaluated.\n"
+    )
+
+
 def render(args: Args) -> Path:
     sys.path.insert(0, str(REPO))
     from mv6d.eval.plots import CURVES, plot_accuracy_curves
@@ -296,13 +319,19 @@ def render(args: Args) -> Path:
             docs[exp.name] = json.loads(path.read_text())
     if not docs:
         raise SystemExit(f"no evaluation JSON in {args.out}: run without --skip-eval first")
-    checkpoints = sorted({d["checkpoint"] for d in docs.values()})
+    wiggle_names = {e.name for e in EXPERIMENTS if e.wigglecam_model}
+    main_ckpts = sorted({d["checkpoint"] for n, d in docs.items() if n not in wiggle_names})
+    wiggle_ckpts = sorted({d["checkpoint"] for n, d in docs.items() if n in wiggle_names} - set(main_ckpts))
+    checkpoints = main_ckpts or wiggle_ckpts
     step, planned = _training_progress(Path(checkpoints[0]))
+    regenerate = "OMP_NUM_THREADS=1 python scripts/make_results.py --checkpoint " + " ".join(checkpoints)
+    if wiggle_ckpts and main_ckpts:
+        regenerate += " --wigglecam-checkpoint " + " ".join(wiggle_ckpts)
 
     md: list[str] = [
         "# Results: the paper's Tables I-III on this project's data\n",
         "Regenerate this page (every evaluation, plot and number on it) with one command:\n",
-        "```bash\nOMP_NUM_THREADS=1 python scripts/make_results.py --checkpoint " + " ".join(checkpoints) + "\n```\n",
+        f"```bash\n{regenerate}\n```\n",
         "It runs the `mv6d eval` commands listed under each table (their JSON documents, with every "
         "pose and distance, and BOP results files go to `out/results/`), then writes this page; "
         "`--skip-eval` only re-renders it from those JSON files.\n",
@@ -312,6 +341,7 @@ def render(args: Args) -> Path:
         f"views in stages, each from the previous one's weights (`assets/checkpoints/README.md`); this file is "
         f"step {step:,} of {planned:,} of its last stage. The paper's network is the full-size one trained on "
         "8,333 scenes per dataset on GPUs.\n",
+        *([_wigglecam_model_text(Path(wiggle_ckpts[0]))] if wiggle_ckpts and main_ckpts else []),
         "- **pvn3d** is not a separately trained PVN3D: it is the same checkpoint run on the reference view "
         "alone (the MovingCam model was trained with 1..4 views, so it is a single-view model too, as the "
         "paper's Table III shows for its own MovingCam model).\n",
@@ -485,8 +515,12 @@ def _discussion(docs: dict[str, dict]) -> str:
             "in the table). "
             "Our rig moves every camera by 3 cm per axis (std) off its nominal pose, which misplaces the "
             "other views' points (mv6d) or candidates (cosypose) by several cm in the reference frame, "
-            "probably more than the paper's \"slight\" deviation, and the checkpoint was trained with true "
-            "poses only; so larger drops than the paper's are expected. "
+            "probably more than the paper's \"slight\" deviation"
+            + (", and the checkpoint was trained with true poses only; so larger drops than the paper's are expected. "
+               if w["checkpoint"] == f["checkpoint"] else
+               "; so larger drops than the paper's are expected. The WiggleCam side is the WiggleCam model, the FixCam "
+               "side the main checkpoint (as the paper compares its per-dataset models), so the change mixes the "
+               "moved cameras with the change of model. ")
             + ("cosypose, which moves each view's whole candidate with the wrong pose, loses more than mv6d. "
                if drops.get("cosypose") is not None and drops.get("mv6d") is not None and drops["cosypose"] < drops["mv6d"] else "")
             + ("pvn3d and cosypose-unknown use no camera pose" if "cosypose-unknown" in drops else "pvn3d is given no camera pose")
