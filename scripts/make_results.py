@@ -488,7 +488,9 @@ def _discussion(docs: dict[str, dict]) -> str:
             se = _paired_bootstrap_se(_run(d, "mv6d", 3), _run(d, "cosypose", 3))
             parts.append(
                 f"The cosypose - mv6d difference is {c - m:+.1f} ± {se:.1f} (paired bootstrap standard error "
-                "over the scenes). "
+                "over the scenes)"
+                + (": within two standard errors of zero, so these scenes do not tell the two apart. "
+                   if abs(c - m) < 2 * se else ". ")
             )
         if not paper_order and c is not None and m is not None and c >= m:
             parts.append(
@@ -530,10 +532,16 @@ def _discussion(docs: dict[str, dict]) -> str:
         others = [_all(_run(w, k, 3), "adds_or_add_auc") for k in ("cosypose", "pvn3d")]
         if wm is not None and all(o is not None for o in others):
             ahead = wm > max(others)  # type: ignore[type-var]
-            se = _paired_bootstrap_se(_run(w, "cosypose", 3), _run(w, "mv6d", 3))
+            diffs = [(k, wm - o, _paired_bootstrap_se(_run(w, k, 3), _run(w, "mv6d", 3)))
+                     for k, o in zip(("cosypose", "pvn3d"), others)]  # fmt: skip
+            close = [k for k, diff, se in diffs if abs(diff) < 2 * se]
             parts.append(
                 f"On WiggleCam with nominal poses mv6d is {'ahead of' if ahead else 'NOT ahead of'} both "
-                f"baselines ({_ordering(w, 3)}; mv6d - cosypose = {wm - others[0]:+.1f} ± {se:.1f}).\n\n"
+                f"baselines ({_ordering(w, 3)}; "
+                + ", ".join(f"mv6d - {k} = {diff:+.1f} ± {se:.1f}" for k, diff, se in diffs) + ")"
+                + (f"; against {' and '.join(close)} the difference is within two standard errors, so 20 scenes "
+                   "do not tell them apart" if close else "")
+                + ".\n\n"
             )
     if "movingcam" in docs:
         d = docs["movingcam"]
