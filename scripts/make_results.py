@@ -526,7 +526,8 @@ def _discussion(docs: dict[str, dict]) -> str:
             + ("cosypose, which moves each view's whole candidate with the wrong pose, loses more than mv6d. "
                if drops.get("cosypose") is not None and drops.get("mv6d") is not None and drops["cosypose"] < drops["mv6d"] else "")
             + ("pvn3d and cosypose-unknown use no camera pose" if "cosypose-unknown" in drops else "pvn3d is given no camera pose")
-            + ", so their change comes only from the moved cameras seeing the scenes differently. "
+            + (", so their change comes only from the moved cameras seeing the scenes differently. "
+               if w["checkpoint"] == f["checkpoint"] else ", so their change comes from the moved cameras and the other model. ")
         )
         wm = _all(_run(w, "mv6d", 3), "adds_or_add_auc")
         others = [_all(_run(w, k, 3), "adds_or_add_auc") for k in ("cosypose", "pvn3d")]
