@@ -369,6 +369,10 @@ def render(args: Args) -> Path:
         "shipped checkpoint saw only MovingCam TRAIN scenes, so every scene below is unseen (the FixCam and "
         "WiggleCam layouts differ from MovingCam's; WiggleCam's test split holds only 2 scenes, so all its "
         "20 scenes are used).\n",
+        "- The datasets were written by `mv6d generate`: `--rig movingcam --scenes 0:1000 --out "
+        "data/mv-ycb-movingcam`; `--rig fixcam --out data/mv-ycb-fixcam` with only the test ids 9, 19, ..., 599 "
+        "and 1009, 1019, ..., 1999 (a comma list for `--scenes`); `--rig fixcam --scenes 0:20 --out "
+        "data/mustshow-fixcam` and `--rig wigglecam --scenes 0:20 --out data/mustshow-wigglecam`.\n",
     ]
 
     def commands(name: str) -> str:

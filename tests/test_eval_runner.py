@@ -263,6 +263,10 @@ def test_json_recomputes_to_the_printed_tables(data, doc):
     printed = [float(x) for x in line.split("|")[2:-1]]
     np.testing.assert_allclose(printed, [r["report"]["all"]["adds_or_add_auc"] for r in doc["runs"]], atol=0.051)
     assert scene_id_summary([9, 19, 29]) == "9, 19, ..., 29 (step 10)" and scene_id_summary([3, 4, 5]) == "3-5"
+    two_runs = [*range(9, 600, 10), *range(1009, 2000, 10)]
+    assert scene_id_summary(two_runs) == "9, 19, ..., 599; 1009, 1019, ..., 1999 (step 10)"
+    assert scene_id_summary([0, 1, 2, 3, 7]) == "0-3; 7" and scene_id_summary([5, 1]) == "1, 5"
+    assert scene_id_summary([1, 2, 3, 10, 20, 30]) == "1-3; 10, 20, ..., 30 (step 10)"
     # The distances spread (a test on all-zero or all-missing distances would prove little).
     adds = [o["add_m"] for o in _run(doc, "mv6d", 3)["objects"] if o["add_m"] is not None]
     assert min(adds) < 0.03 and max(adds) > 0.01 and len(set(np.round(adds, 4))) > 3

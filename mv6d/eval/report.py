@@ -223,14 +223,38 @@ def format_document(doc: Mapping[str, Any], full_tables: bool = True) -> str:
 
 
 def scene_id_summary(ids: Sequence[int]) -> str:
-    """Scene ids in short form: ``"0-19"``, ``"9, 19, ..., 599 (step 10)"``, or listed."""
+    """Scene ids in short form: ``"0-19"``, ``"9, 19, ..., 599 (step 10)"``, runs of one step
+    joined by ``"; "`` (``"9, 19, ..., 599; 1009, 1019, ..., 1999 (step 10)"``), or listed."""
     ids = sorted(int(i) for i in ids)
     if not ids:
         return "none"
-    steps = {b - a for a, b in zip(ids, ids[1:])}
-    if len(ids) >= 3 and len(steps) == 1:
-        step = steps.pop()
-        if step == 1:
-            return f"{ids[0]}-{ids[-1]}"
-        return f"{ids[0]}, {ids[1]}, ..., {ids[-1]} (step {step})"
-    return ", ".join(str(i) for i in ids)
+    # Greedy maximal runs of a constant step; a run of 3 or more ids is shortened.
+    runs: list[list[int]] = []
+    i = 0
+    while i < len(ids):
+        j = i + 1
+        if j < len(ids):
+            step = ids[j] - ids[i]
+            while j + 1 < len(ids) and ids[j + 1] - ids[j] == step:
+                j += 1
+        if j - i + 1 >= 3:
+            runs.append(ids[i : j + 1])
+            i = j + 1
+        else:
+            runs.append([ids[i]])
+            i += 1
+    steps = {r[1] - r[0] for r in runs if len(r) >= 3}
+    short = [r for r in runs if len(r) >= 3]
+    if not short:
+        return ", ".join(str(x) for x in ids)
+
+    def run_text(r: list[int]) -> str:
+        if len(r) < 3:
+            return ", ".join(str(x) for x in r)
+        if r[1] - r[0] == 1:
+            return f"{r[0]}-{r[-1]}"
+        return f"{r[0]}, {r[1]}, ..., {r[-1]}" + ("" if len(steps) == 1 else f" (step {r[1] - r[0]})")
+
+    text = "; ".join(run_text(r) for r in runs)
+    step = next(iter(steps))
+    return text + (f" (step {step})" if len(steps) == 1 and step != 1 else "")
