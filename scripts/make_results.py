@@ -243,7 +243,7 @@ def _drop_table(fix: dict, wig: dict) -> str:
         wg = " / ".join(_fmt(y) for _, y, _ in cells)
         ch = " / ".join(f"{y - x:+.1f} ± {se:.1f}" for x, y, se in cells)
         lines.append(f"| {m} | {fx} | {wg} | {ch} |")
-    note = ("s.e.: standard error of the change from a paired bootstrap over the 20 scenes (scenes "
+    note = (f"s.e.: standard error of the change from a paired bootstrap over the {len(wig['scene_ids'])} scenes (scenes "
             "resampled with replacement, 500 rounds).\n")
     return "\n".join(lines) + "\n\n" + note
 
@@ -300,8 +300,8 @@ def _wigglecam_model_text(checkpoint: Path) -> str:
         f"`{checkpoint}`, as the paper trains a model per dataset: {int(ckpt['step']):,} steps on "
         f"`{cfg.get('data')}` ({views} views, {cfg.get('camera_poses')} camera poses given), starting from "
         f"`{cfg.get('init_from')}`. Every method of those tables runs that checkpoint (pvn3d on the "
-        "reference view alone, cosypose on each view). Its training scenes have other object layouts than "
-        "the 20 evaluated.\n"
+        "reference view alone, cosypose on each view). WiggleCam and FixCam scenes of one id share their object "
+        "layout, so its training ids must not be among the evaluated ones.\n"
     )
 
 
@@ -367,12 +367,12 @@ def render(args: Args) -> Path:
         "- The scenes come from this project's generator (`mv6d generate`), not the unpublished MV-YCB "
         "datasets: same objects, rigs and camera intrinsics, our procedural textures and physics. The "
         "shipped checkpoint saw only MovingCam TRAIN scenes, so every scene below is unseen (the FixCam and "
-        "WiggleCam layouts differ from MovingCam's; WiggleCam's test split holds only 2 scenes, so all its "
-        "20 scenes are used).\n",
+        "WiggleCam layouts differ from MovingCam's; WiggleCam's test split is a tenth of its scenes, so all of "
+        "them are used).\n",
         "- The datasets were written by `mv6d generate`: `--rig movingcam --scenes 0:1000 --out "
         "data/mv-ycb-movingcam`; `--rig fixcam --out data/mv-ycb-fixcam` with only the test ids 9, 19, ..., 599 "
-        "and 1009, 1019, ..., 1999 (a comma list for `--scenes`); `--rig fixcam --scenes 0:20 --out "
-        "data/mustshow-fixcam` and `--rig wigglecam --scenes 0:20 --out data/mustshow-wigglecam`.\n",
+        "and 1009, 1019, ..., 1999 (a comma list for `--scenes`); `--rig fixcam --scenes 0:60 --out "
+        "data/mustshow-fixcam` and `--rig wigglecam --scenes 0:60 --out data/mustshow-wigglecam`.\n",
     ]
 
     def commands(name: str) -> str:
@@ -415,7 +415,7 @@ def render(args: Args) -> Path:
                _camera_summary(_run(d, "cosypose-unknown", 3)),
                commands("wigglecam_nominal"), plots("wigglecam_nominal", "WiggleCam, nominal poses")]  # fmt: skip
         if "fixcam_paired" in docs:
-            md += ["**The drop from FixCam**, on the same 20 object layouts (`data/mustshow-fixcam` has the "
+            md += [f"**The drop from FixCam**, on the same {len(d['scene_ids'])} object layouts (`data/mustshow-fixcam` has the "
                    "same scenes seen by the exact FixCam rig):\n", _drop_table(docs["fixcam_paired"], d),
                    commands("fixcam_paired")]  # fmt: skip
         if "wigglecam_true" in docs:
@@ -515,7 +515,7 @@ def _discussion(docs: dict[str, dict]) -> str:
             a, b = _all(_run(f, k, 3), "adds_or_add_auc"), _all(_run(w, k, 3), "adds_or_add_auc")
             drops[k] = None if a is None or b is None else b - a
         parts.append(
-            "WiggleCam with nominal poses, against the same 20 layouts seen by the exact FixCam rig: ADD(-S) "
+            f"WiggleCam with nominal poses, against the same {len(w['scene_ids'])} layouts seen by the exact FixCam rig: ADD(-S) "
             "AUC changes by " + ", ".join(f"{k} {_fmt(v) if v is None else f'{v:+.1f}'}" for k, v in drops.items())
             + " (paper: MV6D -1.8, CosyPose known cams -1.2, CosyPose unknown cams -1.4, PVN3D -0.9; standard errors "
             "in the table). "
@@ -544,7 +544,7 @@ def _discussion(docs: dict[str, dict]) -> str:
                 f"On WiggleCam with nominal poses mv6d is {'ahead of' if ahead else 'NOT ahead of'} both "
                 f"baselines ({_ordering(w, 3)}; "
                 + ", ".join(f"mv6d - {k} = {diff:+.1f} ± {se:.1f}" for k, diff, se in diffs) + ")"
-                + (f"; against {' and '.join(close)} the difference is within two standard errors, so 20 scenes "
+                + (f"; against {' and '.join(close)} the difference is within two standard errors, so {len(w['scene_ids'])} scenes "
                    "do not tell them apart" if close else "")
                 + ".\n\n"
             )
