@@ -280,19 +280,22 @@ def _table_iii_all(doc: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _training_progress(checkpoint: Path) -> tuple[int, int]:
-    """(step reached, steps planned) of the checkpoint's training run."""
+def _load_checkpoint(checkpoint: Path) -> dict:
+    """The stored checkpoint dict; a relative path is taken from the repository root."""
     from mv6d.train.checkpoint import load_checkpoint
 
-    ckpt = load_checkpoint(REPO / checkpoint if not checkpoint.is_absolute() else checkpoint)
+    return load_checkpoint(checkpoint if checkpoint.is_absolute() else REPO / checkpoint)
+
+
+def _training_progress(checkpoint: Path) -> tuple[int, int]:
+    """(step reached, steps planned) of the checkpoint's training run."""
+    ckpt = _load_checkpoint(checkpoint)
     return int(ckpt["step"]), int(ckpt["train_config"]["steps"])
 
 
 def _wigglecam_model_text(checkpoint: Path) -> str:
     """The bullet on the WiggleCam tables' own checkpoint, read off its stored training config."""
-    from mv6d.train.checkpoint import load_checkpoint
-
-    ckpt = load_checkpoint(REPO / checkpoint if not checkpoint.is_absolute() else checkpoint)
+    ckpt = _load_checkpoint(checkpoint)
     cfg = ckpt["train_config"] or {}
     views = ", ".join(str(v) for v in cfg.get("view_counts") or ())
     return (
@@ -449,7 +452,7 @@ def render(args: Args) -> Path:
 
 def _discussion(docs: dict[str, dict]) -> str:
     """The comparison with the paper, every claim read off the measured numbers."""
-    from mv6d.eval.report import pose_error_stats
+    from mv6d.eval.report import pose_error_stats, random_rotation_quantile_deg
 
     parts = []
     if "fixcam" in docs:
@@ -472,7 +475,7 @@ def _discussion(docs: dict[str, dict]) -> str:
         if rot["rot_median_deg"] is not None:
             parts.append(
                 f" The found objects' rotations are off by a median {rot['rot_median_deg']:.0f}° "
-                f"({rot['rot_below_pct']:.1f}% within 15°), against 132° for a uniformly random rotation, while "
+                f"({rot['rot_below_pct']:.1f}% within 15°), against {random_rotation_quantile_deg(0.5):.0f}° for a uniformly random rotation, while "
                 f"their translations are off by a median {rot['t_median_mm']:.0f} mm"
                 + (": the network has learned little orientation yet, so these AUCs mostly measure translation "
                    "and object size." if rot["rot_median_deg"] > 60 else ".")
@@ -514,6 +517,7 @@ def _discussion(docs: dict[str, dict]) -> str:
                 continue  # a method that was not run (e.g. an older JSON without cosypose-unknown)
             a, b = _all(_run(f, k, 3), "adds_or_add_auc"), _all(_run(w, k, 3), "adds_or_add_auc")
             drops[k] = None if a is None or b is None else b - a
+        same_model = w["checkpoint"] == f["checkpoint"]
         parts.append(
             f"WiggleCam with nominal poses, against the same {len(w['scene_ids'])} layouts seen by the exact FixCam rig: ADD(-S) "
             "AUC changes by " + ", ".join(f"{k} {_fmt(v) if v is None else f'{v:+.1f}'}" for k, v in drops.items())
@@ -523,7 +527,7 @@ def _discussion(docs: dict[str, dict]) -> str:
             "other views' points (mv6d) or candidates (cosypose) by several cm in the reference frame, "
             "probably more than the paper's \"slight\" deviation"
             + (", and the checkpoint was trained with true poses only; so larger drops than the paper's are expected. "
-               if w["checkpoint"] == f["checkpoint"] else
+               if same_model else
                "; so larger drops than the paper's are expected. The WiggleCam side is the WiggleCam model, the FixCam "
                "side the main checkpoint (as the paper compares its per-dataset models), so the change mixes the "
                "moved cameras with the change of model. ")
@@ -531,7 +535,7 @@ def _discussion(docs: dict[str, dict]) -> str:
                if drops.get("cosypose") is not None and drops.get("mv6d") is not None and drops["cosypose"] < drops["mv6d"] else "")
             + ("pvn3d and cosypose-unknown use no camera pose" if "cosypose-unknown" in drops else "pvn3d is given no camera pose")
             + (", so their change comes only from the moved cameras seeing the scenes differently. "
-               if w["checkpoint"] == f["checkpoint"] else ", so their change comes from the moved cameras and the other model. ")
+               if same_model else ", so their change comes from the moved cameras and the other model. ")
         )
         wm = _all(_run(w, "mv6d", 3), "adds_or_add_auc")
         others = [_all(_run(w, k, 3), "adds_or_add_auc") for k in ("cosypose", "pvn3d")]
@@ -612,9 +616,7 @@ def _unknown_cams_discussion(docs: dict[str, dict]) -> str:
 
 def write_summary(args: Args, path: Path) -> Path:
     """The shipped checkpoint's ``*.eval.json``: the mv6d reports per view count, and its run."""
-    from mv6d.train.checkpoint import load_checkpoint
-
-    ckpt = load_checkpoint(REPO / args.checkpoint if not args.checkpoint.is_absolute() else args.checkpoint)
+    ckpt = _load_checkpoint(args.checkpoint)
     train_cfg = ckpt["train_config"] or {}
     summary: dict = {
         "checkpoint": str(args.checkpoint),

@@ -33,6 +33,7 @@ __all__ = [
     "pose_error_stats",
     "pose_error_table",
     "random_rotation_error_cdf",
+    "random_rotation_quantile_deg",
     "report_from_dict",
     "run_label",
     "scene_id_summary",
@@ -157,7 +158,8 @@ def random_rotation_error_cdf(angle_rad: float) -> float:
     return (a - math.sin(a)) / math.pi
 
 
-def _random_rotation_quantile_deg(q: float) -> float:
+def random_rotation_quantile_deg(q: float) -> float:
+    """The angle (degrees) below which a share ``q`` of uniformly random rotations lie."""
     return math.degrees(brentq(lambda a: random_rotation_error_cdf(a) - q, 0.0, math.pi))
 
 
@@ -170,8 +172,8 @@ def pose_error_table(runs: Sequence[Mapping[str, Any]]) -> str:
     stats = [pose_error_stats(r) for r in runs]
     # What an estimator that knows nothing of the orientation would score, for comparison.
     chance = {
-        "found": None, "objects": None, "rot_median_deg": _random_rotation_quantile_deg(0.5),
-        "rot_p25_deg": _random_rotation_quantile_deg(0.25),
+        "found": None, "objects": None, "rot_median_deg": random_rotation_quantile_deg(0.5),
+        "rot_p25_deg": random_rotation_quantile_deg(0.25),
         "rot_below_pct": 100.0 * random_rotation_error_cdf(math.radians(ROTATION_THRESHOLD_DEG)),
         "t_median_mm": None, "t_p75_mm": None,
     }  # fmt: skip
@@ -244,8 +246,7 @@ def scene_id_summary(ids: Sequence[int]) -> str:
             runs.append([ids[i]])
             i += 1
     steps = {r[1] - r[0] for r in runs if len(r) >= 3}
-    short = [r for r in runs if len(r) >= 3]
-    if not short:
+    if not steps:
         return ", ".join(str(x) for x in ids)
 
     def run_text(r: list[int]) -> str:
