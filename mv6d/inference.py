@@ -11,7 +11,10 @@ The pipeline of PVN3D / MV6D on the fused point cloud of one scene, in the refer
    vote lies within ``refine_radius_factor`` x the object radius of that centre.
 3. Keypoint voting: for every object with at least ``min_points`` refined points, the 8 keypoint
    vote sets ``point + keypoint_offset_j`` and the centre votes of the refined points (9 sets per
-   object, all objects in one batched call) are clustered; their modes are the keypoints.
+   object, all objects in one batched call) are clustered; their modes are the keypoints. With an
+   object keypoint network (``MV6DNet.object_net``, ``mv6d.model.object_keypoints``), the 9 vote
+   sets come from it instead: it sees each object's refined points at once, recentred on the
+   voted centre.
 4. Fit: the least-squares rigid transform (Kabsch) from the model keypoints (object frame) to the
    clustered ones gives ``T_ref_obj``; with ``T_world_ref`` also ``T_world_obj = T_world_ref @
    T_ref_obj``.
@@ -42,6 +45,7 @@ from mv6d.data.dataset import (
 from mv6d.data.models import NUM_KEYPOINTS
 from mv6d.geometry.se3 import compose, make_transform, validate_transform
 from mv6d.metrics import ObjectResult, pose_errors
+from mv6d.model.object_keypoints import ObjectKeypointNet
 from mv6d.pose.fit import fit_rigid_transform
 from mv6d.pose.meanshift import mean_shift
 
@@ -266,6 +270,8 @@ def poses_from_predictions(
     object_radius_m: Mapping[int, float],
     T_world_ref: np.ndarray | None = None,
     view_index: torch.Tensor | np.ndarray | None = None,
+    object_net: ObjectKeypointNet | None = None,
+    point_features: torch.Tensor | None = None,
 ) -> Trace:
     """Segment, vote, cluster and fit the pose of every class from point-wise predictions.
 
@@ -288,6 +294,11 @@ def poses_from_predictions(
             poses.
         view_index: ``(N,)`` integer view of each point, kept in the trace; None means every point
             comes from view 0 (a single view).
+        object_net: an object keypoint network whose votes replace ``keypoint_offsets`` and the
+            centre votes in step 3 (in eval mode; run on the device of ``points``); None: the
+            point-wise votes.
+        point_features: ``(N, 6)`` RGB (0..1) and normal of every point, the object network's
+            input; required with ``object_net``.
 
     Returns:
         The :class:`Trace`; its ``timings_ms`` has every key of ``TIMING_KEYS`` but ``"network"``.
@@ -304,6 +315,12 @@ def poses_from_predictions(
         if t.device != device:
             raise ValueError(f"{name} is on {t.device} but points are on {device}")
     keypoints_obj, radii = _check_models(model_keypoints, object_radius_m)
+    if object_net is not None:
+        if not isinstance(object_net, ObjectKeypointNet):
+            raise ValueError(f"object_net must be an ObjectKeypointNet or None, got {type(object_net).__name__}")
+        feats = _as_tensor(point_features, "point_features", (n, 6)) if point_features is not None else None
+        if feats is None:
+            raise ValueError("point_features (N, 6) are required with object_net")
     T_wr = None if T_world_ref is None else validate_transform(T_world_ref, "T_world_ref")
     if T_wr is not None and T_wr.shape != (4, 4):
         raise ValueError(f"T_world_ref must have shape (4, 4), got {T_wr.shape}")
@@ -357,16 +374,25 @@ def poses_from_predictions(
     timings["centre_voting"] = t_centre - t_seg
 
     # 3. Keypoint voting: 8 keypoint sets + the refined centre votes per object, one call.
-    kp_votes = pts_v[:, None, :] + k_off.to(dtype)  # (N, 8, 3)
     clustered = [o for o in voted if refined_idx[o].numel() >= cfg.min_points]
+    if object_net is None:
+        kp_votes = pts_v[:, None, :] + k_off.to(dtype)  # (N, 8, 3)
+        object_kp_votes = {o: kp_votes[refined_idx[o]] for o in voted}
+        object_centre_votes = {o: centre_votes[refined_idx[o]] for o in voted}
+    else:
+        votes9 = _object_net_votes(object_net, pts_v, feats.to(dtype), refined_idx, centres, clustered)
+        object_kp_votes = {
+            o: votes9[o][:, :NUM_KEYPOINTS] if o in votes9 else pts_v.new_zeros((refined_idx[o].numel(), NUM_KEYPOINTS, 3))
+            for o in voted
+        }
+        object_centre_votes = {o: votes9[o][:, NUM_KEYPOINTS] for o in votes9}
     kp_modes: dict[int, np.ndarray] = {}
     kp_inliers: dict[int, np.ndarray] = {}
     if clustered:
         sets = []
         for obj_id in clustered:
-            r = refined_idx[obj_id]
-            sets.extend(kp_votes[r, j] for j in range(NUM_KEYPOINTS))
-            sets.append(centre_votes[r])
+            sets.extend(object_kp_votes[obj_id][:, j] for j in range(NUM_KEYPOINTS))
+            sets.append(object_centre_votes[obj_id])
         votes, vmask = _pack(sets)
         result = mean_shift(votes, vmask, bandwidth=cfg.bandwidth_m, max_iter=cfg.max_iter)
         modes = result.modes.cpu().numpy().astype(np.float64).reshape(len(clustered), NUM_KEYPOINTS + 1, 3)
@@ -403,7 +429,7 @@ def poses_from_predictions(
             centre_votes=centre_votes[indices[obj_id]].cpu().numpy().astype(np.float64),
             centre=centres[obj_id],
             refined_mask=refined_mask,
-            keypoint_votes=kp_votes[r].cpu().numpy().astype(np.float64),
+            keypoint_votes=object_kp_votes[obj_id].cpu().numpy().astype(np.float64),
             keypoints=kp_modes.get(obj_id),
             keypoint_inliers=kp_inliers.get(obj_id, np.zeros((NUM_KEYPOINTS + 1, n_ref), dtype=bool)),
             T_ref_obj=T_ref_obj,
@@ -426,6 +452,52 @@ def poses_from_predictions(
     timings["fit"] = end - t_kp
     timings["total"] = end - start
     return trace
+
+
+def _object_net_votes(
+    net: ObjectKeypointNet,
+    points: torch.Tensor,
+    features: torch.Tensor,
+    refined_idx: Mapping[int, torch.Tensor],
+    centres: Mapping[int, np.ndarray],
+    obj_ids: list[int],
+) -> dict[int, torch.Tensor]:
+    """``obj_id -> (n, 9, 3)`` votes (8 keypoints, then the centre) of the object network for
+    each object's ``n`` refined points, in the frame of ``points``; all objects in one pass.
+
+    Each crop is drawn as in training: ``num_points`` of the refined points, evenly spaced in
+    point order where there are more (deterministic), all of them cycled where there are fewer
+    (the max pool is unchanged by repeated points). The network regresses one set of keypoints
+    per crop, so every refined point carries the same votes.
+    """
+    if not obj_ids:
+        return {}
+    P = net.cfg.num_points
+    xyz, feats, cls = [], [], []
+    for o in obj_ids:
+        r = refined_idx[o]
+        n = r.numel()
+        pick = torch.linspace(0, n - 1, P, device=r.device).round().long() if n > P else torch.arange(P, device=r.device) % n
+        centre = torch.as_tensor(centres[o], dtype=points.dtype, device=points.device)
+        xyz.append(points[r[pick]] - centre)
+        feats.append(features[r[pick]])
+        cls.append(CLASS_OBJ_IDS.index(o))
+    xyz_t, feats_t = torch.stack(xyz), torch.stack(feats)
+    was = net.training
+    net.eval()
+    try:
+        param = next(net.parameters())
+        offsets = net(
+            xyz_t.to(param), feats_t.to(param), torch.tensor(cls, dtype=torch.int64, device=param.device)
+        ).to(points.dtype)
+    finally:
+        net.train(was)
+    keypoints = ObjectKeypointNet.keypoints_from_votes(xyz_t, offsets)  # (objects, 9, 3), crop frame
+    out = {}
+    for i, o in enumerate(obj_ids):
+        centre = torch.as_tensor(centres[o], dtype=points.dtype, device=points.device)
+        out[o] = (keypoints[i] + centre).expand(refined_idx[o].numel(), -1, -1)
+    return out
 
 
 def _module_device(model: torch.nn.Module) -> torch.device:
@@ -498,6 +570,8 @@ def run_inference(
         object_radius_m,
         T_world_ref=T_world_ref,
         view_index=batch.view_index[0],
+        object_net=getattr(model, "object_net", None),
+        point_features=torch.cat([batch.rgb_points[0], batch.normals[0]], dim=-1),
     )
     trace.timings_ms = {"network": network_ms, **trace.timings_ms}
     trace.timings_ms["total"] += network_ms

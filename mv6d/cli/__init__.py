@@ -16,6 +16,7 @@ from mv6d.cli.generate import generate
 from mv6d.cli.keypoints import keypoints
 from mv6d.cli.show_scene import show_scene
 from mv6d.cli.train import train
+from mv6d.cli.train_objects import train_objects
 
 SUBCOMMANDS: dict[str, Callable[..., object]] = {
     "doctor": doctor,
@@ -24,6 +25,7 @@ SUBCOMMANDS: dict[str, Callable[..., object]] = {
     "keypoints": keypoints,
     "show-scene": show_scene,
     "train": train,
+    "train-objects": train_objects,
 }
 
 

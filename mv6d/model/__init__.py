@@ -6,11 +6,13 @@ point-wise heads for segmentation, centre offsets and keypoint offsets.
 - ``resnet``, ``pspnet``: the image encoder-decoder; torchvision ResNet-34 weight loading.
 - ``densefusion``: per-point gather of pixel features, fusion with a global feature.
 - ``heads``, ``network``: :class:`MV6DNet` and its :class:`NetOutput`.
+- ``object_keypoints``: the optional object-level keypoint network run after centre voting.
 """
 
 from mv6d.model.config import (
     MODEL_PRESETS,
     ModelConfig,
+    ObjectNetConfig,
     SetAbstractionConfig,
     model_config,
     model_config_from_dict,
@@ -21,6 +23,7 @@ from mv6d.model.resnet import load_torchvision_resnet34_weights
 __all__ = [
     "MODEL_PRESETS",
     "ModelConfig",
+    "ObjectNetConfig",
     "SetAbstractionConfig",
     "model_config",
     "model_config_from_dict",

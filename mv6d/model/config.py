@@ -22,6 +22,7 @@ from typing import Any, Literal
 
 __all__ = [
     "SetAbstractionConfig",
+    "ObjectNetConfig",
     "ModelConfig",
     "MODEL_PRESETS",
     "model_config",
@@ -71,6 +72,34 @@ class SetAbstractionConfig:
     def out_channels(self) -> int:
         """Feature channels this level outputs per centroid."""
         return sum(m[-1] for m in self.mlps)
+
+
+@dataclass(frozen=True)
+class ObjectNetConfig:
+    """Widths of the object keypoint network and the size of its crops."""
+
+    num_points: int = 128
+    """Points per crop (drawn with replacement where an object has fewer)."""
+    point_widths: tuple[int, ...] = (64, 128)
+    """First layers of the shared MLP per point."""
+    global_widths: tuple[int, ...] = (256,)
+    """Last layers of the shared MLP per point; its max over the crop is the object feature."""
+    head_widths: tuple[int, ...] = (256, 128)
+    """MLP on [object feature, class one-hot] before the 9 keypoints."""
+    num_classes: int = 11
+    """Object classes (the one-hot's length)."""
+    num_keypoints: int = 8
+    """Keypoints besides the centre (the network predicts ``num_keypoints + 1`` points)."""
+
+    def __post_init__(self) -> None:
+        for name in ("num_points", "num_classes", "num_keypoints"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"ObjectNetConfig.{name} must be an int >= 1, got {value!r}")
+        for name in ("point_widths", "global_widths", "head_widths"):
+            value = getattr(self, name)
+            if not value or not all(isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in value):
+                raise ValueError(f"ObjectNetConfig.{name} must be a non-empty tuple of ints >= 1, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -147,6 +176,11 @@ class ModelConfig:
     head_widths: tuple[int, ...] = (1024, 512, 128)
     """Hidden widths of each of the segmentation, centre-offset and keypoint-offset heads."""
 
+    # --- Optional object-level keypoint network (mv6d.model.object_keypoints) ---
+    object_net: ObjectNetConfig | None = None
+    """When set, the network carries an object keypoint network that replaces the point-wise
+    keypoint votes at inference (trained apart by ``mv6d train-objects``); None in both presets."""
+
     def __post_init__(self) -> None:
         for name in (
             "num_classes",
@@ -194,6 +228,8 @@ class ModelConfig:
                 raise ValueError(f"ModelConfig.{name} must be a non-empty tuple of ints >= 1, got {value!r}")
         if len(self.resnet_widths) != 4:
             raise ValueError(f"ModelConfig.resnet_widths must have 4 entries, got {self.resnet_widths!r}")
+        if self.object_net is not None and not isinstance(self.object_net, ObjectNetConfig):
+            raise ValueError(f"ModelConfig.object_net must be an ObjectNetConfig or None, got {self.object_net!r}")
         if len(self.psp_dropout) != 2 or not all(0 <= p < 1 for p in self.psp_dropout):
             raise ValueError(
                 f"ModelConfig.psp_dropout must be two probabilities in [0, 1), got {self.psp_dropout!r}"
@@ -238,7 +274,14 @@ def model_config_from_dict(values: Mapping[str, Any]) -> ModelConfig:
         raise ValueError(
             f"model config dict has unknown keys {unknown}; expected a subset of {sorted(names)}"
         )
-    kwargs = {k: _as_tuple(v) for k, v in values.items() if k != "sa_levels"}
+    kwargs = {k: _as_tuple(v) for k, v in values.items() if k not in ("sa_levels", "object_net")}
+    object_net = values.get("object_net")
+    if isinstance(object_net, Mapping):
+        known = {f.name for f in dataclasses.fields(ObjectNetConfig)}
+        if set(object_net) - known:
+            raise ValueError(f"object_net has unknown keys {sorted(set(object_net) - known)}; known: {sorted(known)}")
+        object_net = ObjectNetConfig(**{k: _as_tuple(v) for k, v in object_net.items()})
+    kwargs["object_net"] = object_net
     if "sa_levels" in values:
         levels = []
         for i, level in enumerate(values["sa_levels"]):

@@ -28,6 +28,7 @@ from torch import nn
 from mv6d.model.config import ModelConfig
 from mv6d.model.densefusion import DenseFusion, gather_pixel_features
 from mv6d.model.heads import MV6DHeads
+from mv6d.model.object_keypoints import ObjectKeypointNet
 from mv6d.model.pointnet2 import PointNet2MSG
 from mv6d.model.pspnet import PSPNet
 
@@ -132,6 +133,8 @@ class MV6DNet(nn.Module):
             cfg.fusion_global_widths,
         )
         self.heads = MV6DHeads(self.fusion.out_channels, cfg.head_widths, cfg.num_classes, cfg.num_keypoints)
+        # Run by mv6d.inference on each found object, not by forward (it needs the voted centres).
+        self.object_net = None if cfg.object_net is None else ObjectKeypointNet(cfg.object_net)
 
     def image_features(self, images: torch.Tensor) -> torch.Tensor:
         """Per-pixel RGB features of every view.

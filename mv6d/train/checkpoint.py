@@ -289,7 +289,10 @@ def load_model(
 
     Args:
         path: a checkpoint of :func:`save_checkpoint`.
-        expected_cfg: when given, the stored config must equal it.
+        expected_cfg: when given, the stored config must equal it in every field but
+            ``object_net``: the object keypoint network is an add-on of a trained point-wise
+            network (``mv6d train-objects``), so a ``cpu`` checkpoint with one is still a ``cpu``
+            network; the returned model carries it when the stored config has it.
         map_location: device of the returned network.
 
     Returns:
@@ -310,7 +313,7 @@ def load_model(
     if expected_cfg is not None:
         if not isinstance(expected_cfg, ModelConfig):
             raise ValueError(f"expected_cfg must be a ModelConfig or None, got {type(expected_cfg).__name__}")
-        differing = config_differences(cfg, expected_cfg)
+        differing = [n for n in config_differences(cfg, expected_cfg) if n != "object_net"]
         if differing:
             detail = "; ".join(
                 f"{n}: stored {getattr(cfg, n)!r}, expected {getattr(expected_cfg, n)!r}" for n in differing

@@ -536,7 +536,10 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
     model = MV6DNet(model_cfg).to(device)
     if cfg.init_from is not None and ckpt is None:
         # A resumed run already holds its weights; the initial ones matter only at step 0.
-        model.load_state_dict(load_model(cfg.init_from, expected_cfg=model_cfg)[0].state_dict())
+        # Point-wise weights only: an object keypoint network (mv6d train-objects) is not
+        # carried into a new point-wise training run.
+        state = load_model(cfg.init_from, expected_cfg=model_cfg)[0].state_dict()
+        model.load_state_dict({k: v for k, v in state.items() if not k.startswith("object_net.")})
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.max_lr)
     scheduler = cyclic_lr_scheduler(optimizer, cfg.base_lr, cfg.max_lr, cfg.cycle_steps)
     scaler = torch.amp.GradScaler("cuda", enabled=device.type == "cuda" and cfg.amp == "fp16")

@@ -1,0 +1,120 @@
+"""``mv6d train-objects``: train the object keypoint network of a trained point-wise checkpoint."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def train_objects(
+    checkpoint: Path = Path("assets/checkpoints/mv6d_cpu_movingcam.pt"),
+    data: Path = Path("data/mv-ycb-movingcam"),
+    out: Path = Path("runs/objects"),
+    epochs: int = 30,
+    batch_size: int = 64,
+    lr: float = 1e-3,
+    scenes: int | None = None,
+    test_scenes: int = 30,
+    eval_every: int = 5,
+    models: Path | None = None,
+    threads: int | None = None,
+    seed: int = 0,
+    progress: bool = True,
+) -> int:
+    """Train an object keypoint network (``mv6d.model.object_keypoints``) on ground-truth crops
+    of DATA's training scenes and write OUT/checkpoint.pt: CHECKPOINT's point-wise network
+    unchanged, plus the object network, which replaces the point-wise keypoint votes at
+    inference. OUT also gets the crops (crops_train.npz, crops_test.npz, rebuilt only when
+    missing) and metrics.jsonl (loss per epoch; on the test crops, the fitted rotations' median
+    error and share under 15 degrees every --eval-every epochs). The checkpoint is written
+    atomically after every epoch.
+
+    Args:
+        checkpoint: A trained point-wise checkpoint (``mv6d train``); its object network, if any,
+            is replaced.
+        data: Dataset root written by ``mv6d generate`` (its training scenes give the crops).
+        out: Output folder.
+        epochs: Passes over the training crops (each pass redraws every crop).
+        batch_size: Crops per step.
+        lr: Adam's initial rate (cosine decay to 1% over the run).
+        scenes: Use only the first this many training scenes; default: all.
+        test_scenes: Test scenes whose crops measure the rotation error (0: none).
+        eval_every: Evaluate on the test crops every this many epochs (and after the last).
+        models: Object models folder; default: DATA/models, else the project's assets/models.
+        threads: torch CPU threads; default: torch's choice.
+        seed: Seed of the crop draws and the initial weights.
+        progress: Show progress bars.
+    """
+    import json
+
+    import torch
+
+    from mv6d.data.format import load_split_json
+    from mv6d.data.models import dataset_models_dir, load_object_models
+    from mv6d.model.config import ObjectNetConfig
+    from mv6d.model.object_keypoints import ObjectKeypointNet
+    from mv6d.train.checkpoint import CheckpointError, load_checkpoint, load_model, save_checkpoint
+    from mv6d.train.object_crops import ObjectCropSet
+    from mv6d.train.object_trainer import (
+        ObjectTrainConfig,
+        build_crop_set,
+        crop_dataset,
+        evaluate_object_net,
+        train_object_net,
+    )
+
+    try:
+        model, cfg = load_model(checkpoint)
+        base = load_checkpoint(checkpoint)
+        train_cfg = ObjectTrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed)
+        split = load_split_json(data)
+        if not split["train"]:
+            raise ValueError(f"{data} has no training scenes")
+        if eval_every < 1 or test_scenes < 0 or (scenes is not None and scenes < 1):
+            raise ValueError("--eval-every must be >= 1, --test-scenes >= 0 and --scenes >= 1")
+    except (ValueError, FileNotFoundError, CheckpointError) as exc:
+        raise SystemExit(f"mv6d train-objects: {exc}") from None
+    if threads is not None:
+        torch.set_num_threads(threads)
+    torch.manual_seed(seed)
+    obj_models = load_object_models(models if models is not None else dataset_models_dir(data))
+    radius = {m.obj_id: m.diameter_m / 2 for m in obj_models}
+    keypoints = {m.obj_id: m.keypoints for m in obj_models}
+    out.mkdir(parents=True, exist_ok=True)
+
+    def crops(which: str, ids: list[int]) -> ObjectCropSet:
+        path = out / f"crops_{which}.npz"
+        if path.is_file():
+            return ObjectCropSet.load(path)
+        dataset = crop_dataset(data, which, ids, obj_models, cfg.points_per_view, seed)
+        result = build_crop_set(dataset, radius, progress=progress)
+        result.save(path)
+        return result
+
+    train_ids = split["train"][:scenes] if scenes is not None else split["train"]
+    train_crops = crops("train", train_ids)
+    test_crops = crops("test", split["test"][:test_scenes]) if test_scenes and split["test"] else None
+    print(f"{len(train_crops)} training crops from {len(train_ids)} scenes"
+          + (f", {len(test_crops)} test crops" if test_crops is not None else ""))
+
+    net_cfg = ObjectNetConfig(num_classes=cfg.num_classes - 1, num_keypoints=cfg.num_keypoints)
+    full_cfg = cfg.__class__(**{**{f: getattr(cfg, f) for f in cfg.__dataclass_fields__}, "object_net": net_cfg})
+    net = ObjectKeypointNet(net_cfg)
+    log_path = out / "metrics.jsonl"
+    log_path.write_text("")
+
+    def on_epoch(epoch: int, net: ObjectKeypointNet, row: dict) -> None:
+        if test_crops is not None and (epoch % eval_every == 0 or epoch == epochs):
+            row.update({f"test_{k}": v for k, v in evaluate_object_net(net, test_crops, keypoints).items()})
+        with log_path.open("a") as f:
+            f.write(json.dumps(row) + "\n")
+        print(json.dumps({k: round(v, 3) for k, v in row.items()}), flush=True)
+        model.object_net = net
+        save_checkpoint(
+            out / "checkpoint.pt", model, None, None, step=int(base["step"]), epoch=int(base["epoch"]),
+            model_cfg=full_cfg, train_cfg=base.get("train_config"),
+            extra={"object_net": {"epoch": epoch, "of_epochs": epochs, "source": str(checkpoint), **row}},
+        )  # fmt: skip
+
+    train_object_net(net, train_crops, train_cfg, on_epoch=on_epoch, progress=progress)
+    print(f"checkpoint: {out / 'checkpoint.pt'}")
+    return 0

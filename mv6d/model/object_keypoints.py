@@ -1,0 +1,123 @@
+"""Object-level keypoint voting: a small PointNet that sees one object's points at once.
+
+Why: the point-wise keypoint head of the ``cpu`` preset learns orientations very slowly (its
+PointNet++ balls are small and the DenseFusion global feature pools over the whole scene), while
+a plain PointNet over one object's points learns them in minutes (docs/experiments.md, third
+and fifth sessions). This module is that PointNet, run after centre voting on each found object:
+
+1. crop (:func:`crop_object`): the object's points, recentred on its voted centre, drawn to a
+   fixed count;
+2. a shared MLP per point, max-pooled into one object feature (PointNet, Qi et al. 2017);
+3. an MLP on that feature and the class one-hot regresses the 8 keypoints and the centre. They
+   are handed on as every point's vote ``keypoint - point``, the format of the point-wise head, so
+   that voting, the trace and the workbench stay as they are. (A per-point head on [point
+   feature, object feature] sat at the "every keypoint at the centre" plateau for 7 epochs on
+   3,300 crops, as the point-wise network does; the pooled regression does not.)
+
+The output replaces the point-wise keypoint votes in ``mv6d.inference`` when a checkpoint carries
+this network; the fit is unchanged (least squares over 8 keypoints + centre).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from mv6d.model.config import ObjectNetConfig
+from mv6d.model.heads import PointwiseHead
+from mv6d.model.pointnet2 import SharedMLP
+
+__all__ = ["CROP_FEATURE_CHANNELS", "ObjectKeypointNet", "crop_object"]
+
+XYZ_SCALE = 10.0
+"""Crop coordinates enter (and keypoints leave) the network in decimetres."""
+
+CROP_FEATURE_CHANNELS = 6
+"""Per-point features of a crop besides xyz: RGB (0..1) then the unit normal."""
+
+
+class ObjectKeypointNet(nn.Module):
+    """Crops of objects in, their 8 keypoints and centre out (see the module docstring)."""
+
+    def __init__(self, cfg: ObjectNetConfig) -> None:
+        super().__init__()
+        if not isinstance(cfg, ObjectNetConfig):
+            raise ValueError(f"cfg must be an ObjectNetConfig, got {type(cfg).__name__}")
+        self.cfg = cfg
+        self.point_mlp = SharedMLP(3 + CROP_FEATURE_CHANNELS, cfg.point_widths + cfg.global_widths, dims=1)
+        self.head = PointwiseHead(self.point_mlp.out_channels + cfg.num_classes, cfg.head_widths, 3 * (cfg.num_keypoints + 1))
+
+    def forward(self, xyz: torch.Tensor, features: torch.Tensor, class_index: torch.Tensor) -> torch.Tensor:
+        """
+        Args:
+            xyz: ``(B, P, 3)`` crop points relative to the crop centre, metres.
+            features: ``(B, P, 6)`` RGB (0..1) and unit normal per point.
+            class_index: ``(B,)`` int64 class of each crop, ``0..num_classes - 1``.
+
+        Returns:
+            ``(B, P, num_keypoints + 1, 3)`` per-point votes ``keypoint_j - point`` (centre last),
+            metres. The keypoints are regressed from the pooled object feature, so every point
+            votes for the same keypoints: ``xyz[:, :, None] + votes`` is constant over ``P``.
+        """
+        B, P, _ = xyz.shape
+        if features.shape != (B, P, CROP_FEATURE_CHANNELS):
+            raise ValueError(f"features must be {(B, P, CROP_FEATURE_CHANNELS)}, got {tuple(features.shape)}")
+        if class_index.shape != (B,) or class_index.is_floating_point():
+            raise ValueError(f"class_index must be an integer ({B},) tensor, got {tuple(class_index.shape)}")
+        if bool(((class_index < 0) | (class_index >= self.cfg.num_classes)).any()):
+            raise ValueError(f"class_index must lie in 0..{self.cfg.num_classes - 1}, got {class_index.tolist()}")
+        # Decimetres in and out: offsets of a few centimetres then weigh like the unit-scale
+        # colours and normals in the first layer.
+        x = torch.cat([xyz * XYZ_SCALE, features], dim=-1).transpose(1, 2)  # (B, 9, P)
+        pooled = self.point_mlp(x).amax(dim=2, keepdim=True)  # (B, C, 1)
+        onehot = nn.functional.one_hot(class_index, self.cfg.num_classes).to(xyz.dtype)[:, :, None]
+        keypoints = self.head(torch.cat([pooled, onehot], dim=1)).reshape(B, 1, self.cfg.num_keypoints + 1, 3)
+        keypoints = keypoints / XYZ_SCALE
+        return keypoints - xyz[:, :, None, :]
+
+    @staticmethod
+    def keypoints_from_votes(xyz: torch.Tensor, votes: torch.Tensor) -> torch.Tensor:
+        """``(B, K + 1, 3)`` mean of the votes ``xyz + votes`` over the crop's points."""
+        return (xyz[:, :, None, :] + votes).mean(dim=1)
+
+
+def crop_object(
+    points: np.ndarray,
+    rgb: np.ndarray,
+    normals: np.ndarray,
+    centre: np.ndarray,
+    num_points: int,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One object's crop: its points recentred on ``centre`` and drawn to ``num_points``.
+
+    Drawn without replacement where the object has at least ``num_points`` points, else every
+    point once and the rest repeated at random (like the loader's per-view padding).
+
+    Args:
+        points: ``(n, 3)`` the object's points, metres, n >= 1.
+        rgb: ``(n, 3)`` colours, 0..1.
+        normals: ``(n, 3)`` unit normals.
+        centre: ``(3,)`` the crop centre (the voted object centre), metres.
+        num_points: points of the crop.
+        rng: the random stream of the draw.
+
+    Returns:
+        ``xyz (num_points, 3)`` float32 relative to ``centre`` and ``features (num_points, 6)``
+        float32 (RGB then normal).
+    """
+    n = len(points)
+    if n == 0:
+        raise ValueError("crop_object needs at least one point, got none")
+    if rgb.shape != (n, 3) or normals.shape != (n, 3) or points.shape != (n, 3):
+        raise ValueError(
+            f"points, rgb and normals must all be (n, 3), got {points.shape}, {rgb.shape}, {normals.shape}"
+        )
+    if n >= num_points:
+        idx = rng.choice(n, num_points, replace=False)
+    else:
+        idx = np.concatenate([np.arange(n), rng.integers(0, n, num_points - n)])
+    xyz = (points[idx] - np.asarray(centre, dtype=np.float64)).astype(np.float32)
+    features = np.concatenate([rgb[idx], normals[idx]], axis=1).astype(np.float32)
+    return xyz, features

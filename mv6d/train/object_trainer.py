@@ -1,0 +1,186 @@
+"""Training of the object keypoint network on ground-truth crops (``mv6d train-objects``).
+
+The point-wise network stays frozen and untouched: the object network learns from crops of the
+training scenes (``mv6d.train.object_crops``) and is then stored INSIDE a copy of the point-wise
+checkpoint (``MV6DNet.object_net``, its config in ``ModelConfig.object_net``), so that one file
+still holds the whole model.
+
+Loss: L1 between the per-point votes and their targets ``keypoint_j - point``, averaged over the
+crop's points, its 9 keypoints and the 3 coordinates (the point-wise loss of PVN3D, on one
+object). Evaluation on held-out crops: each keypoint is the mean of its votes, the pose is the
+least-squares fit of the model keypoints to them, and the report gives the median rotation error,
+the share under 15 degrees and the median centre error.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from mv6d.data.augment import AugmentConfig
+from mv6d.data.dataset import CLASS_OBJ_IDS, LoaderConfig, MultiViewDataset
+from mv6d.data.format import load_scene_camera, scene_dir
+from mv6d.data.models import ObjectModel
+from mv6d.model.object_keypoints import ObjectKeypointNet, ObjectNetConfig
+from mv6d.pose.fit import fit_rigid_transform
+from mv6d.train.object_crops import CropJitter, ObjectCropSet, batch_of_crops, crops_of_sample
+
+__all__ = ["ObjectTrainConfig", "build_crop_set", "crop_dataset", "crop_view_lists", "evaluate_object_net", "train_object_net"]
+
+
+@dataclass(frozen=True)
+class ObjectTrainConfig:
+    """Optimisation of the object keypoint network."""
+
+    epochs: int = 30
+    batch_size: int = 64
+    lr: float = 1e-3
+    """Adam's rate at the start; cosine decay to 1% of it over all epochs."""
+    weight_decay: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("epochs", "batch_size"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"ObjectTrainConfig.{name} must be an int >= 1, got {value!r}")
+        if not (self.lr > 0 and self.weight_decay >= 0):
+            raise ValueError(f"ObjectTrainConfig needs lr > 0 and weight_decay >= 0, got {self.lr}, {self.weight_decay}")
+
+
+def crop_view_lists(num_cameras: int) -> list[tuple[int, ...]]:
+    """The view lists whose samples give crops: every single view, then one list of each larger
+    count (``(0, 1)``, ``(0, 1, 2)``, ...), so that crops of 1..V fused views are seen."""
+    return [(c,) for c in range(num_cameras)] + [tuple(range(v)) for v in range(2, num_cameras + 1)]
+
+
+def crop_dataset(
+    data: Path, split: str, scene_ids: Sequence[int], models: Sequence[ObjectModel], points_per_view: int, seed: int
+) -> MultiViewDataset:
+    """The samples whose ground-truth crops train (``split="train"``, RGB augmented) or test the
+    object network: :func:`crop_view_lists` of every scene, ``points_per_view`` as the network's."""
+    num_cameras = len(load_scene_camera(scene_dir(data, scene_ids[0])))
+    loader = LoaderConfig(
+        points_per_view=points_per_view, augment=AugmentConfig() if split == "train" else None, seed=seed
+    )
+    return MultiViewDataset(data, split, models, crop_view_lists(num_cameras), loader, scene_ids=scene_ids)
+
+
+def build_crop_set(dataset: MultiViewDataset, radius_m: Mapping[int, float], progress: bool = True) -> ObjectCropSet:
+    """The ground-truth crops of every item of ``dataset`` (its current epoch's draws)."""
+    parts = [
+        crops_of_sample(dataset[i], radius_m)
+        for i in tqdm(range(len(dataset)), desc="crops", unit="sample", disable=not progress)
+    ]
+    return ObjectCropSet.concatenate(parts)
+
+
+def _rotation_error_deg(R_est: np.ndarray, R_true: np.ndarray) -> float:
+    cos = (np.trace(R_est.T @ R_true) - 1.0) / 2.0
+    return math.degrees(math.acos(min(1.0, max(-1.0, cos))))
+
+
+@torch.no_grad()
+def evaluate_object_net(
+    net: ObjectKeypointNet,
+    crops: ObjectCropSet,
+    model_keypoints: Mapping[int, np.ndarray],
+    jitter: CropJitter | None = CropJitter(),
+    seed: int = 1,
+    batch_size: int = 128,
+) -> dict[str, float]:
+    """Vote L1 and the fitted poses' errors on ``crops`` (drawn once with ``jitter`` and ``seed``).
+
+    Returns:
+        ``{"l1_mm", "rot_median_deg", "rot_under_15", "centre_median_mm", "count"}``.
+    """
+    was = net.training
+    net.eval()
+    rng = np.random.default_rng(seed)
+    P = net.cfg.num_points
+    l1, rot, centre = [], [], []
+    for lo in range(0, len(crops), batch_size):
+        ids = list(range(lo, min(lo + batch_size, len(crops))))
+        xyz, feats, cls, targets = batch_of_crops(crops, ids, P, rng, jitter)
+        votes = net(xyz, feats, cls)
+        l1.append((votes - targets).abs().mean(dim=(1, 2, 3)).numpy())
+        kp = ObjectKeypointNet.keypoints_from_votes(xyz, votes).double().numpy()
+        true = (xyz[:, :, None, :] + targets)[:, 0].double().numpy()  # the same for every point
+        for b, m in enumerate(ids):
+            obj_kp = model_keypoints[CLASS_OBJ_IDS[int(crops.class_index[m])]]
+            R_true, _ = fit_rigid_transform(obj_kp, true[b])
+            try:
+                R_est, _ = fit_rigid_transform(obj_kp, kp[b])
+            except ValueError:  # collapsed keypoints: as wrong as a rotation gets
+                rot.append(180.0)
+            else:
+                rot.append(_rotation_error_deg(R_est, R_true))
+            centre.append(float(np.linalg.norm(kp[b, -1] - true[b, -1])))
+    net.train(was)
+    rot_a = np.asarray(rot)
+    return {
+        "l1_mm": float(np.concatenate(l1).mean() * 1e3),
+        "rot_median_deg": float(np.median(rot_a)),
+        "rot_under_15": float((rot_a < 15).mean()),
+        "centre_median_mm": float(np.median(centre) * 1e3),
+        "count": float(len(crops)),
+    }
+
+
+def train_object_net(
+    net: ObjectKeypointNet,
+    train: ObjectCropSet,
+    cfg: ObjectTrainConfig,
+    jitter: CropJitter = CropJitter(),
+    on_epoch=None,
+    progress: bool = True,
+) -> list[dict[str, float]]:
+    """Train ``net`` in place; ``on_epoch(epoch, net, log_row)`` is called after every epoch.
+
+    Returns:
+        One row per epoch: ``{"epoch", "loss_mm", "lr", "seconds"}``.
+    """
+    if len(train) == 0:
+        raise ValueError("the training crop set is empty")
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    steps_per_epoch = math.ceil(len(train) / cfg.batch_size)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs * steps_per_epoch, eta_min=cfg.lr * 0.01)
+    P = net.cfg.num_points
+    rows = []
+    net.train()
+    for epoch in range(cfg.epochs):
+        start, losses = time.perf_counter(), []
+        order = rng.permutation(len(train))
+        bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress, leave=False)
+        for s in bar:
+            ids = order[s * cfg.batch_size : (s + 1) * cfg.batch_size]
+            if len(ids) < 2:  # batch norm needs two crops
+                continue
+            xyz, feats, cls, targets = batch_of_crops(train, ids, P, rng, jitter)
+            loss = (net(xyz, feats, cls) - targets).abs().mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            losses.append(loss.item())
+            bar.set_postfix(loss_mm=f"{losses[-1] * 1e3:.1f}")
+        row = {
+            "epoch": epoch + 1,
+            "loss_mm": float(np.mean(losses) * 1e3),
+            "lr": float(sched.get_last_lr()[0]),
+            "seconds": time.perf_counter() - start,
+        }
+        rows.append(row)
+        if on_epoch is not None:
+            on_epoch(epoch + 1, net, row)
+    net.eval()
+    return rows

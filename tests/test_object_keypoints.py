@@ -1,0 +1,218 @@
+"""The object keypoint network: crops, the network's invariances, training, inference, checkpoints.
+
+Independent references: the ground-truth poses of the synthetic scenes (keypoints transformed
+here in numpy), an oracle object network that knows the true keypoints (the pipeline must then
+recover every pose even when the point-wise keypoint votes are garbage), and the network's own
+outputs on permuted or repeated points.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from mv6d.cli.train_objects import train_objects
+from mv6d.data.dataset import CLASS_OBJ_IDS, LoaderConfig, build_sample, label_of_obj_id, sample_seed_sequence
+from mv6d.geometry.se3 import transform_points
+from mv6d.inference import InferenceConfig, poses_from_predictions
+from mv6d.model.config import ModelConfig, ObjectNetConfig, model_config_from_dict
+from mv6d.model.network import MV6DNet
+from mv6d.model.object_keypoints import ObjectKeypointNet, crop_object
+from mv6d.train.checkpoint import load_model, save_checkpoint
+from mv6d.train.object_crops import CropJitter, ObjectCropSet, batch_of_crops, crops_of_sample, draw_crop
+from mv6d.train.object_trainer import ObjectTrainConfig, evaluate_object_net, train_object_net
+from test_dataset import KEYPOINTS, SHAPES, make_record
+from test_inference import MODEL_KEYPOINTS, MODEL_POINTS, OBJECTS, RADII, add_m, make_scene, oracle_predictions
+from test_train import tiny_model_config, write_tiny_dataset
+
+SMALL = ObjectNetConfig(num_points=32, point_widths=(16,), global_widths=(32,), head_widths=(32,))
+
+
+def _radius(shape) -> float:
+    return float(getattr(shape, "radius_m", None) or np.linalg.norm(shape.half_m))
+
+
+@pytest.fixture(scope="module")
+def sample():
+    rec = make_record(0)
+    views = (0, 1, 2)
+    return build_sample(rec, views, KEYPOINTS, LoaderConfig(points_per_view=600), sample_seed_sequence(0, 0, 0, views))
+
+
+def test_crop_object_draws_without_replacement_and_pads_by_repetition():
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(50, 3))
+    rgb, normals = rng.uniform(size=(50, 3)), rng.normal(size=(50, 3))
+    centre = np.array([0.1, -0.2, 0.3])
+    xyz, feats = crop_object(pts, rgb, normals, centre, 20, rng)
+    assert xyz.shape == (20, 3) and feats.shape == (20, 6) and xyz.dtype == np.float32
+    rows = {tuple(np.round(p, 5)) for p in pts - centre}
+    drawn = [tuple(np.round(p, 5)) for p in xyz.astype(np.float64)]
+    assert len(set(drawn)) == 20 and set(drawn) <= rows  # distinct points of the object
+    xyz, _ = crop_object(pts[:7], rgb[:7], normals[:7], centre, 20, rng)
+    assert {tuple(np.round(p, 5)) for p in xyz.astype(np.float64)} == {tuple(np.round(p, 5)) for p in pts[:7] - centre}
+    with pytest.raises(ValueError, match="at least one point"):
+        crop_object(pts[:0], rgb[:0], normals[:0], centre, 20, rng)
+
+
+def test_crops_of_sample_hold_the_true_keypoints_and_only_nearby_leaks(sample):
+    radii = {s.obj_id: _radius(s) for s in SHAPES}
+    crops = crops_of_sample(sample, radii, min_points=10)
+    instance = sample.instance.numpy()
+    expected = [k for k in range(len(sample.obj_ids)) if (instance == k).sum() >= 10]
+    assert len(crops) == len(expected) > 0
+    for m, k in enumerate(expected):
+        obj_id = int(sample.obj_ids[k])
+        assert crops.class_index[m] == label_of_obj_id(obj_id) - 1
+        true_kp = transform_points(sample.T_ref_obj[k].double().numpy(), KEYPOINTS[obj_id])
+        np.testing.assert_allclose(crops.keypoints[m], true_kp, atol=1e-5)
+        own = crops.points[crops.start[m] : crops.start[m + 1]]
+        np.testing.assert_allclose(own, sample.points.numpy()[instance == k])
+        near = crops.near_points[crops.near_start[m] : crops.near_start[m + 1]]
+        assert (np.linalg.norm(near - true_kp[-1], axis=1) <= radii[obj_id] + 1e-6).all()
+        assert not (np.isin(near.view("f4,f4,f4"), own.view("f4,f4,f4"))).any()
+
+
+def test_crop_set_saves_loads_and_concatenates(tmp_path, sample):
+    radii = {s.obj_id: _radius(s) for s in SHAPES}
+    one = crops_of_sample(sample, radii)
+    both = ObjectCropSet.concatenate([one, one])
+    both.save(tmp_path / "c.npz")
+    back = ObjectCropSet.load(tmp_path / "c.npz")
+    assert len(back) == 2 * len(one)
+    rng_a, rng_b = np.random.default_rng(3), np.random.default_rng(3)
+    for m in range(len(one)):  # crop m and crop m + M are the same object
+        a = draw_crop(back, m, 16, rng_a, None)
+        b = draw_crop(back, m + len(one), 16, rng_b, None)
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
+
+
+def test_draw_crop_targets_point_at_the_true_keypoints(sample):
+    radii = {s.obj_id: _radius(s) for s in SHAPES}
+    crops = crops_of_sample(sample, radii)
+    rng = np.random.default_rng(0)
+    for jitter in (None, CropJitter(centre_sigma_m=0.01, keep_min=0.5, leak_max=0.3)):
+        xyz, feats, targets = draw_crop(crops, 0, 64, rng, jitter)
+        # xyz + target is the same for every point: the keypoints relative to the crop centre
+        kp_rel = xyz[:, None, :] + targets
+        np.testing.assert_allclose(kp_rel - kp_rel[0], 0, atol=1e-5)
+        centre_error = kp_rel[0, -1]  # true centre minus crop centre
+        if jitter is None:
+            np.testing.assert_allclose(centre_error, 0, atol=1e-6)
+        else:
+            assert 0 < np.linalg.norm(centre_error) < 0.1
+
+
+def test_network_is_invariant_to_point_order_and_repeated_points():
+    torch.manual_seed(0)
+    net = ObjectKeypointNet(SMALL).eval()
+    xyz, feats = torch.randn(2, 20, 3) * 0.05, torch.rand(2, 20, 6)
+    cls = torch.tensor([0, 3])
+    with torch.no_grad():
+        votes = net(xyz, feats, cls)
+        assert votes.shape == (2, 20, 9, 3)
+        perm = torch.randperm(20)
+        np.testing.assert_allclose(net(xyz[:, perm], feats[:, perm], cls), votes[:, perm], atol=1e-5)
+        cyc = torch.arange(35) % 20  # the inference's padding of shorter crops
+        np.testing.assert_allclose(net(xyz[:, cyc], feats[:, cyc], cls)[:, :20], votes, atol=1e-5)
+        kp = ObjectKeypointNet.keypoints_from_votes(xyz, votes)
+        np.testing.assert_allclose(kp, (xyz[:, :, None] + votes).mean(1), atol=1e-6)
+    with pytest.raises(ValueError, match="class_index must lie in 0..10"):
+        net(xyz, feats, torch.tensor([0, 11]))
+    with pytest.raises(ValueError, match="features must be"):
+        net(xyz, feats[..., :3], cls)
+
+
+def test_training_lowers_the_vote_error(sample):
+    radii = {s.obj_id: _radius(s) for s in SHAPES}
+    crops = crops_of_sample(sample, radii)
+    torch.manual_seed(0)
+    net = ObjectKeypointNet(SMALL)
+    before = evaluate_object_net(net, crops, KEYPOINTS, jitter=None)
+    rows = train_object_net(net, crops, ObjectTrainConfig(epochs=150, batch_size=8, lr=3e-3), jitter=None, progress=False)
+    after = evaluate_object_net(net, crops, KEYPOINTS, jitter=None)
+    assert len(rows) == 150 and rows[-1]["loss_mm"] < 0.3 * rows[0]["loss_mm"]
+    assert after["l1_mm"] < 0.3 * before["l1_mm"]
+    assert after["centre_median_mm"] < 0.5 * before["centre_median_mm"]
+
+
+class OracleObjectNet(ObjectKeypointNet):
+    """Votes for the true keypoints of the class it is told (it knows the scene)."""
+
+    def __init__(self, scene, centres):
+        super().__init__(ObjectNetConfig())
+        self.scene, self.centres, self.classes = scene, centres, []
+
+    def forward(self, xyz, features, class_index):
+        out = []
+        for b, c in enumerate(class_index.tolist()):
+            self.classes.append(c)
+            k = [o.obj_id for o in OBJECTS].index(CLASS_OBJ_IDS[c])
+            kp_rel = torch.as_tensor(self.scene.keypoints_ref[k] - self.centres[k], dtype=xyz.dtype)
+            out.append(kp_rel[None] - xyz[b][:, None, :])
+        return torch.stack(out)
+
+
+def test_inference_takes_the_object_networks_votes():
+    scene = make_scene(np.random.default_rng(4))
+    labels, logits, c_off, k_off = oracle_predictions(scene)
+    garbage = np.random.default_rng(5).uniform(-0.2, 0.2, k_off.shape)  # point-wise votes are useless
+    pts = torch.as_tensor(scene.points)
+    feats = torch.zeros(len(pts), 6, dtype=torch.float64)
+    centres = scene.keypoints_ref[:, -1]
+    without = poses_from_predictions(pts, logits, c_off, garbage, MODEL_KEYPOINTS, InferenceConfig(), RADII)
+    net = OracleObjectNet(scene, centres)
+    with_net = poses_from_predictions(
+        pts, logits, c_off, garbage, MODEL_KEYPOINTS, InferenceConfig(), RADII, object_net=net, point_features=feats
+    )
+    assert sorted(net.classes) == sorted(label_of_obj_id(o.obj_id) - 1 for o in OBJECTS)
+    for k, obj in enumerate(OBJECTS):
+        o = with_net.objects[obj.obj_id]
+        assert o.found
+        assert add_m(o.T_ref_obj, scene.T_ref_obj[k], MODEL_POINTS[obj.obj_id]) < 1e-4
+        np.testing.assert_allclose(o.keypoint_votes, np.broadcast_to(scene.keypoints_ref[k, :8], o.keypoint_votes.shape), atol=1e-6)
+        assert add_m(without.objects[obj.obj_id].T_ref_obj, scene.T_ref_obj[k], MODEL_POINTS[obj.obj_id]) > 0.01
+    with pytest.raises(ValueError, match="point_features"):
+        poses_from_predictions(pts, logits, c_off, k_off, MODEL_KEYPOINTS, InferenceConfig(), RADII, object_net=net)
+
+
+def test_config_with_an_object_net_round_trips_and_loads_as_its_preset(tmp_path):
+    cfg = dataclasses.replace(tiny_model_config(), object_net=SMALL)
+    back = model_config_from_dict(json.loads(json.dumps(cfg.to_dict())))
+    assert back == cfg and isinstance(back.object_net, ObjectNetConfig)
+    assert model_config_from_dict(tiny_model_config().to_dict()).object_net is None
+    with pytest.raises(ValueError, match="object_net has unknown keys"):
+        model_config_from_dict({**cfg.to_dict(), "object_net": {"widths": 3}})
+    with pytest.raises(ValueError, match="ModelConfig.object_net must be"):
+        ModelConfig(object_net={"num_points": 3})
+    torch.manual_seed(0)
+    model = MV6DNet(cfg)
+    path = save_checkpoint(tmp_path / "c.pt", model, None, None, 0, 0, cfg)
+    loaded, got = load_model(path, expected_cfg=tiny_model_config())  # the add-on is not compared
+    assert got.object_net == SMALL and isinstance(loaded.object_net, ObjectKeypointNet)
+    for (name, a), (_, b) in zip(model.state_dict().items(), loaded.state_dict().items()):
+        torch.testing.assert_close(a, b, msg=name)
+
+
+def test_train_objects_cli_writes_a_checkpoint_the_pipeline_uses(tmp_path):
+    data = write_tiny_dataset(tmp_path / "data", scene_ids=(0, 1, 2, 9))
+    cfg = tiny_model_config()
+    torch.manual_seed(0)
+    base = save_checkpoint(tmp_path / "base.pt", MV6DNet(cfg), None, None, 7, 1, cfg)
+    out = tmp_path / "objects"
+    assert train_objects(checkpoint=base, data=data, out=out, epochs=2, batch_size=4, test_scenes=1, eval_every=1, progress=False) == 0
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in rows] == [1, 2] and all("test_rot_median_deg" in r for r in rows)
+    assert (out / "crops_train.npz").is_file() and (out / "crops_test.npz").is_file()
+    model, got = load_model(out / "checkpoint.pt", expected_cfg=cfg)
+    assert got.object_net is not None and model.object_net is not None
+    base_model, _ = load_model(base)
+    for name, value in base_model.state_dict().items():  # the point-wise network is unchanged
+        torch.testing.assert_close(model.state_dict()[name], value, msg=name)
+    with pytest.raises(SystemExit, match="mv6d train-objects"):
+        train_objects(checkpoint=tmp_path / "missing.pt", data=data, out=out, progress=False)
