@@ -22,7 +22,7 @@ from mv6d.inference import InferenceConfig, poses_from_predictions
 from mv6d.model.config import ModelConfig, ObjectNetConfig, model_config_from_dict
 from mv6d.model.network import MV6DNet
 from mv6d.model.object_keypoints import ObjectKeypointNet, crop_object
-from mv6d.train.checkpoint import load_model, save_checkpoint
+from mv6d.train.checkpoint import attach_object_net, load_checkpoint, load_model, restore_training_state, save_checkpoint
 from mv6d.train.object_crops import CropJitter, ObjectCropSet, batch_of_crops, crops_of_sample, draw_crop
 from mv6d.train.object_trainer import ObjectTrainConfig, evaluate_object_net, train_object_net
 from test_dataset import KEYPOINTS, SHAPES, make_record
@@ -216,3 +216,24 @@ def test_train_objects_cli_writes_a_checkpoint_the_pipeline_uses(tmp_path):
         torch.testing.assert_close(model.state_dict()[name], value, msg=name)
     with pytest.raises(SystemExit, match="mv6d train-objects"):
         train_objects(checkpoint=tmp_path / "missing.pt", data=data, out=out, progress=False)
+
+
+def test_attach_keeps_the_base_checkpoint_and_a_point_wise_resume_ignores_the_add_on(tmp_path):
+    cfg = tiny_model_config()
+    torch.manual_seed(0)
+    model = MV6DNet(cfg)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    base = save_checkpoint(tmp_path / "base.pt", model, opt, None, 5, 2, cfg, extra={"note": "x"})
+    net = ObjectKeypointNet(SMALL)
+    out = attach_object_net(base, tmp_path / "with.pt", net, SMALL, {"epoch": 3})
+    data, before = load_checkpoint(out), load_checkpoint(base)
+    assert data["step"] == 5 and data["epoch"] == 2 and data["optimizer"] == before["optimizer"]
+    assert data["extra"]["note"] == "x" and data["extra"]["object_net"] == {"epoch": 3}
+    loaded, got = load_model(out)
+    assert got.object_net == SMALL
+    for name, value in net.state_dict().items():
+        torch.testing.assert_close(loaded.object_net.state_dict()[name], value, msg=name)
+    fresh = MV6DNet(cfg)  # what `mv6d train --resume` builds from config.json
+    restore_training_state(data, fresh)
+    for name, value in model.state_dict().items():
+        torch.testing.assert_close(fresh.state_dict()[name], value, msg=name)

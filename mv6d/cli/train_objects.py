@@ -21,8 +21,8 @@ def train_objects(
     progress: bool = True,
 ) -> int:
     """Train an object keypoint network (``mv6d.model.object_keypoints``) on ground-truth crops
-    of DATA's training scenes and write OUT/checkpoint.pt: CHECKPOINT's point-wise network
-    unchanged, plus the object network, which replaces the point-wise keypoint votes at
+    of DATA's training scenes and write OUT/checkpoint.pt: CHECKPOINT unchanged (point-wise
+    weights, optimiser and scheduler states), plus the object network, which replaces the point-wise keypoint votes at
     inference. OUT also gets the crops (crops_train.npz, crops_test.npz, rebuilt only when
     missing) and metrics.jsonl (loss per epoch; on the test crops, the fitted rotations' median
     error and share under 15 degrees every --eval-every epochs). The checkpoint is written
@@ -52,7 +52,7 @@ def train_objects(
     from mv6d.data.models import dataset_models_dir, load_object_models
     from mv6d.model.config import ObjectNetConfig
     from mv6d.model.object_keypoints import ObjectKeypointNet
-    from mv6d.train.checkpoint import CheckpointError, load_checkpoint, load_model, save_checkpoint
+    from mv6d.train.checkpoint import CheckpointError, attach_object_net, load_model
     from mv6d.train.object_crops import ObjectCropSet
     from mv6d.train.object_trainer import (
         ObjectTrainConfig,
@@ -63,8 +63,7 @@ def train_objects(
     )
 
     try:
-        model, cfg = load_model(checkpoint)
-        base = load_checkpoint(checkpoint)
+        _, cfg = load_model(checkpoint)
         train_cfg = ObjectTrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed)
         split = load_split_json(data)
         if not split["train"]:
@@ -97,7 +96,6 @@ def train_objects(
           + (f", {len(test_crops)} test crops" if test_crops is not None else ""))
 
     net_cfg = ObjectNetConfig(num_classes=cfg.num_classes - 1, num_keypoints=cfg.num_keypoints)
-    full_cfg = cfg.__class__(**{**{f: getattr(cfg, f) for f in cfg.__dataclass_fields__}, "object_net": net_cfg})
     net = ObjectKeypointNet(net_cfg)
     log_path = out / "metrics.jsonl"
     log_path.write_text("")
@@ -108,12 +106,9 @@ def train_objects(
         with log_path.open("a") as f:
             f.write(json.dumps(row) + "\n")
         print(json.dumps({k: round(v, 3) for k, v in row.items()}), flush=True)
-        model.object_net = net
-        save_checkpoint(
-            out / "checkpoint.pt", model, None, None, step=int(base["step"]), epoch=int(base["epoch"]),
-            model_cfg=full_cfg, train_cfg=base.get("train_config"),
-            extra={"object_net": {"epoch": epoch, "of_epochs": epochs, "source": str(checkpoint), **row}},
-        )  # fmt: skip
+        info = {"epoch": epoch, "of_epochs": epochs, "source": str(checkpoint), "data": str(data),
+                "train_scenes": len(train_ids), "train_crops": len(train_crops), **row}  # fmt: skip
+        attach_object_net(checkpoint, out / "checkpoint.pt", net, net_cfg, info)
 
     train_object_net(net, train_crops, train_cfg, on_epoch=on_epoch, progress=progress)
     print(f"checkpoint: {out / 'checkpoint.pt'}")

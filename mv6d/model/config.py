@@ -82,9 +82,9 @@ class ObjectNetConfig:
     """Points per crop (drawn with replacement where an object has fewer)."""
     point_widths: tuple[int, ...] = (64, 128)
     """First layers of the shared MLP per point."""
-    global_widths: tuple[int, ...] = (256,)
+    global_widths: tuple[int, ...] = (512,)
     """Last layers of the shared MLP per point; its max over the crop is the object feature."""
-    head_widths: tuple[int, ...] = (256, 128)
+    head_widths: tuple[int, ...] = (512, 256)
     """MLP on [object feature, class one-hot] before the 9 keypoints."""
     num_classes: int = 11
     """Object classes (the one-hot's length)."""

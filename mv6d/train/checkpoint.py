@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from mv6d.model.config import ModelConfig, model_config_from_dict
+from mv6d.model.config import ModelConfig, ObjectNetConfig, model_config_from_dict
 from mv6d.model.network import MV6DNet
 
 __all__ = [
@@ -42,6 +42,7 @@ __all__ = [
     "save_checkpoint",
     "load_checkpoint",
     "restore_training_state",
+    "attach_object_net",
     "config_differences",
     "load_model",
 ]
@@ -189,6 +190,11 @@ def save_checkpoint(
         "train_config": None if train_cfg is None else to_plain(train_cfg),
         "extra": to_plain(dict(extra or {})),
     }
+    return _write_atomically(path, payload)
+
+
+def _write_atomically(path: Path, payload: Mapping[str, Any]) -> Path:
+    """``torch.save`` to a temporary file beside ``path``, fsync, then rename over ``path``."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = temp_file_beside(path)
     try:
@@ -201,6 +207,32 @@ def save_checkpoint(
         Path(tmp_name).unlink(missing_ok=True)
         raise
     return path
+
+
+def attach_object_net(
+    base: Path | str, out: Path | str, object_net: nn.Module, object_cfg: ObjectNetConfig, info: Mapping[str, Any]
+) -> Path:
+    """Write ``out``: the checkpoint ``base`` with ``object_net`` added (or replaced), atomically.
+
+    Everything else of ``base`` is kept as it is: the point-wise weights, the optimiser and
+    scheduler states (so its point-wise training still resumes), step, epoch and train config.
+
+    Args:
+        base: a checkpoint of :func:`save_checkpoint`.
+        out: the file to write (may be ``base`` itself).
+        object_net: the trained ``ObjectKeypointNet``.
+        object_cfg: its config (stored as ``model_config["object_net"]``).
+        info: plain values stored as ``extra["object_net"]`` (how it was trained).
+    """
+    data = load_checkpoint(base)
+    model = {k: v for k, v in data["model"].items() if not k.startswith("object_net.")}
+    model.update({f"object_net.{k}": v for k, v in object_net.state_dict().items()})
+    payload = dict(data)
+    payload["model"] = model
+    payload["model_config"] = {**data["model_config"], "object_net": dataclasses.asdict(object_cfg)}
+    payload["extra"] = {**(data.get("extra") or {}), "object_net": to_plain(dict(info))}
+    model_config_from_dict(payload["model_config"])  # the stored config must rebuild
+    return _write_atomically(Path(out), payload)
 
 
 def load_checkpoint(path: Path | str, map_location: str | torch.device | None = "cpu") -> dict[str, Any]:
@@ -262,7 +294,13 @@ def restore_training_state(
         model: the network (a DDP wrapper is unwrapped); strict key matching.
         optimizer, scheduler: built like the saved ones, or None to skip them.
     """
-    unwrap_model(model).load_state_dict(data["model"])
+    net = unwrap_model(model)
+    state = data["model"]
+    if getattr(net, "object_net", None) is None:
+        # A point-wise run resumed from a checkpoint that carries an object keypoint network
+        # (mv6d train-objects): the point-wise training does not touch or keep it.
+        state = {k: v for k, v in state.items() if not k.startswith("object_net.")}
+    net.load_state_dict(state)
     if optimizer is not None:
         if data["optimizer"] is None:
             raise ValueError("the checkpoint holds no optimizer state")
