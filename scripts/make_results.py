@@ -293,6 +293,21 @@ def _training_progress(checkpoint: Path) -> tuple[int, int]:
     return int(ckpt["step"]), int(ckpt["train_config"]["steps"])
 
 
+def _object_net_text(checkpoint: Path) -> str:
+    """The sentence on the checkpoint's object keypoint network, or "" when it has none."""
+    ckpt = _load_checkpoint(checkpoint)
+    info = (ckpt.get("extra") or {}).get("object_net")
+    if not ckpt["model_config"].get("object_net") or not info:
+        return ""
+    return (
+        f" Its keypoints come from an object keypoint network (`mv6d.model.object_keypoints`, 0.48 M parameters: "
+        "a PointNet over each found object's segmented points, recentred on the voted centre, regresses the 8 "
+        f"keypoints and the centre), trained apart by `mv6d train-objects` for {info.get('epoch')} epochs on "
+        f"{int(info.get('train_crops', 0)):,} ground-truth object crops of {info.get('train_scenes')} MovingCam "
+        "training scenes; the point-wise keypoint head is not used."
+    )
+
+
 def _wigglecam_model_text(checkpoint: Path) -> str:
     """The bullet on the WiggleCam tables' own checkpoint, read off its stored training config."""
     ckpt = _load_checkpoint(checkpoint)
@@ -342,8 +357,8 @@ def render(args: Args) -> Path:
         f"- Checkpoint `{', '.join(checkpoints)}`. The shipped one is the `cpu` preset (1.24 M parameters, "
         "1,024 points per view, half-resolution images), trained on CPU on MovingCam training scenes with 1-4 "
         f"views in stages, each from the previous one's weights (`assets/checkpoints/README.md`); this file is "
-        f"step {step:,} of {planned:,} of its last stage. The paper's network is the full-size one trained on "
-        "8,333 scenes per dataset on GPUs.\n",
+        f"step {step:,} of {planned:,} of its last stage.{_object_net_text(Path(checkpoints[0]))} The paper's "
+        "network is the full-size one trained on 8,333 scenes per dataset on GPUs.\n",
         *([_wigglecam_model_text(Path(wiggle_ckpts[0]))] if wiggle_ckpts and main_ckpts else []),
         "- **pvn3d** is not a separately trained PVN3D: it is the same checkpoint run on the reference view "
         "alone (the MovingCam model was trained with 1..4 views, so it is a single-view model too, as the "
@@ -373,7 +388,9 @@ def render(args: Args) -> Path:
         "WiggleCam layouts differ from MovingCam's; WiggleCam's test split is a tenth of its scenes, so all of "
         "them are used).\n",
         "- The datasets were written by `mv6d generate`: `--rig movingcam --scenes 0:1000 --out "
-        "data/mv-ycb-movingcam`; `--rig fixcam --out data/mv-ycb-fixcam` with only the test ids 9, 19, ..., 599 "
+        "data/mv-ycb-movingcam` (the point-wise network trained on its 899 training scenes; Table III names the "
+        "test scenes it was run on, the object network's crops came from the training scenes of ids 0..499); "
+        "`--rig fixcam --out data/mv-ycb-fixcam` with only the test ids 9, 19, ..., 599 "
         "and 1009, 1019, ..., 1999 (a comma list for `--scenes`); `--rig fixcam --scenes 0:60 --out "
         "data/mustshow-fixcam` and `--rig wigglecam --scenes 0:60 --out data/mustshow-wigglecam`.\n",
     ]

@@ -14,6 +14,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from scipy.spatial import cKDTree
 
 from mv6d.cli.train_objects import train_objects
 from mv6d.data.dataset import CLASS_OBJ_IDS, LoaderConfig, build_sample, label_of_obj_id, sample_seed_sequence
@@ -209,6 +210,7 @@ def test_train_objects_cli_writes_a_checkpoint_the_pipeline_uses(tmp_path):
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["epoch"] for r in rows] == [1, 2] and all("test_rot_median_deg" in r for r in rows)
     assert (out / "crops_train.npz").is_file() and (out / "crops_test.npz").is_file()
+    assert (out / "training.png").stat().st_size > 10_000
     model, got = load_model(out / "checkpoint.pt", expected_cfg=cfg)
     assert got.object_net is not None and model.object_net is not None
     base_model, _ = load_model(base)
@@ -237,3 +239,41 @@ def test_attach_keeps_the_base_checkpoint_and_a_point_wise_resume_ignores_the_ad
     restore_training_state(data, fresh)
     for name, value in model.state_dict().items():
         torch.testing.assert_close(fresh.state_dict()[name], value, msg=name)
+
+
+def test_a_second_pass_recentres_the_crops_on_the_predicted_centre():
+    scene = make_scene(np.random.default_rng(6))
+    labels, logits, c_off, _ = oracle_predictions(scene)
+    shift = np.array([0.01, -0.005, 0.0])  # every centre vote 1.1 cm off: the voted centres are too
+    pts = torch.as_tensor(scene.points)
+    feats = torch.zeros(len(pts), 6, dtype=torch.float64)
+    centres = scene.keypoints_ref[:, -1]
+    net = OracleObjectNet(scene, centres)
+    seen = []
+
+    def forward(xyz, features, class_index):
+        # An oracle that also knows where the crop is centred: a crop's first point is its
+        # object's first point (the inference's even draw starts there).
+        seen.append(xyz.clone())
+        out = []
+        for b, c in enumerate(class_index.tolist()):
+            k = [o.obj_id for o in OBJECTS].index(CLASS_OBJ_IDS[c])
+            crop_centre = scene.points[np.flatnonzero(scene.instance == k)[0]] - xyz[b, 0].double().numpy()
+            kp_rel = torch.as_tensor(scene.keypoints_ref[k] - crop_centre, dtype=xyz.dtype)
+            out.append(kp_rel[None] - xyz[b][:, None, :])
+        return torch.stack(out)
+
+    net.forward = forward
+    trace = poses_from_predictions(
+        pts, logits, c_off + shift, np.zeros((len(pts), 8, 3)), MODEL_KEYPOINTS, InferenceConfig(object_net_passes=2),
+        RADII, object_net=net, point_features=feats,
+    )  # fmt: skip
+    assert len(seen) == 2
+    for k, obj in enumerate(OBJECTS):
+        i = sorted(o.obj_id for o in OBJECTS).index(obj.obj_id)  # crops come in class order
+        own = scene.points[scene.instance == k]
+        # pass 1 is centred on the voted centre, pass 2 on the true one the oracle predicted
+        for xyz, centre in ((seen[0][i], centres[k] + shift), (seen[1][i], centres[k])):
+            d, _ = cKDTree(own - centre).query(xyz.double().numpy())
+            assert d.max() < 1e-5
+        assert add_m(trace.objects[obj.obj_id].T_ref_obj, scene.T_ref_obj[k], MODEL_POINTS[obj.obj_id]) < 1e-4

@@ -31,6 +31,7 @@ def eval_checkpoint(
     points_per_view: int | None = None,
     device: str = "cpu",
     threads: int | None = None,
+    object_net_passes: int | None = None,
     progress: bool = True,
 ) -> int:
     """Evaluate a checkpoint with MV6D and the PVN3D / CosyPose baselines on the same scenes, and
@@ -55,6 +56,9 @@ def eval_checkpoint(
         points_per_view: Points drawn per view; default: the checkpoint's.
         device: cpu, cuda or cuda:N.
         threads: torch CPU threads (default: torch's choice).
+        object_net_passes: Passes of the object keypoint network over each object, each
+            recentred on the previous pass's centre (checkpoints that carry one); default:
+            ``InferenceConfig``'s.
         progress: Show a progress bar over the scenes.
 
     Returns:
@@ -88,6 +92,9 @@ def eval_checkpoint(
         torch.set_num_threads(threads)
     try:
         ids = select_scene_ids(Path(data), split, scenes)
+        inference_cfg = (
+            InferenceConfig() if object_net_passes is None else InferenceConfig(object_net_passes=object_net_passes)
+        )
     except ValueError as exc:
         raise SystemExit(f"mv6d eval: {exc}") from None
     model, cfg = load_model(checkpoint, map_location=device)
@@ -100,7 +107,7 @@ def eval_checkpoint(
     loader_cfg = LoaderConfig(points_per_view=points_per_view or cfg.points_per_view, camera_poses=cameras)
     single = f"single-view model: {Path(checkpoint).name} (step {step}, trained on view counts {trained})"
     doc = evaluate_scenes(
-        model, Path(data), ids, methods, counts, info, loader_cfg, InferenceConfig(),
+        model, Path(data), ids, methods, counts, info, loader_cfg, inference_cfg,
         checkpoint=str(checkpoint), split=split, notes={"pvn3d": single, "cosypose": single, "cosypose-unknown": single}, progress=progress,
     )  # fmt: skip
     print(format_document(doc))

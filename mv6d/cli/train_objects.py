@@ -25,7 +25,8 @@ def train_objects(
     weights, optimiser and scheduler states), plus the object network, which replaces the point-wise keypoint votes at
     inference. OUT also gets the crops (crops_train.npz, crops_test.npz, rebuilt only when
     missing) and metrics.jsonl (loss per epoch; on the test crops, the fitted rotations' median
-    error and share under 15 degrees every --eval-every epochs). The checkpoint is written
+    error and share under 15 degrees every --eval-every epochs) and training.png (their curves).
+    The checkpoint is written
     atomically after every epoch.
 
     Args:
@@ -59,6 +60,7 @@ def train_objects(
         build_crop_set,
         crop_dataset,
         evaluate_object_net,
+        plot_object_training,
         train_object_net,
     )
 
@@ -110,6 +112,7 @@ def train_objects(
                 "train_scenes": len(train_ids), "train_crops": len(train_crops), **row}  # fmt: skip
         attach_object_net(checkpoint, out / "checkpoint.pt", net, net_cfg, info)
 
-    train_object_net(net, train_crops, train_cfg, on_epoch=on_epoch, progress=progress)
+    rows = train_object_net(net, train_crops, train_cfg, on_epoch=on_epoch, progress=progress)
+    print(f"curves: {plot_object_training(rows, out / 'training.png')}")
     print(f"checkpoint: {out / 'checkpoint.pt'}")
     return 0

@@ -32,7 +32,7 @@ from mv6d.model.object_keypoints import ObjectKeypointNet, ObjectNetConfig
 from mv6d.pose.fit import fit_rigid_transform
 from mv6d.train.object_crops import CropJitter, ObjectCropSet, batch_of_crops, crops_of_sample
 
-__all__ = ["ObjectTrainConfig", "build_crop_set", "crop_dataset", "crop_view_lists", "evaluate_object_net", "train_object_net"]
+__all__ = ["ObjectTrainConfig", "build_crop_set", "crop_dataset", "crop_view_lists", "evaluate_object_net", "plot_object_training", "train_object_net"]
 
 
 @dataclass(frozen=True)
@@ -184,3 +184,35 @@ def train_object_net(
             on_epoch(epoch + 1, net, row)
     net.eval()
     return rows
+
+
+def plot_object_training(rows: Sequence[Mapping[str, float]], path: Path) -> Path:
+    """Write the per-epoch training loss and held-out vote error (mm, left) and the held-out
+    rotation error (median, degrees, and the share under 15 degrees, right) as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.8))
+    epochs = [r["epoch"] for r in rows]
+    left.plot(epochs, [r["loss_mm"] for r in rows], label="training loss (jittered crops)")
+    tested = [r for r in rows if "test_rot_median_deg" in r]
+    if tested:
+        te = [r["epoch"] for r in tested]
+        left.plot(te, [r["test_l1_mm"] for r in tested], "o-", label="held-out crops")
+        right.plot(te, [r["test_rot_median_deg"] for r in tested], "o-", color="C2", label="median rotation error")
+        twin = right.twinx()
+        twin.plot(te, [100 * r["test_rot_under_15"] for r in tested], "s--", color="C3", label="< 15 deg")
+        twin.set_ylabel("held-out crops under 15 deg (%)", color="C3")
+        right.legend(loc="upper center", fontsize=8)
+    left.set(xlabel="epoch", ylabel="keypoint L1 (mm)", title="object keypoint network: keypoint error")
+    right.set(xlabel="epoch", ylabel="median rotation error (deg)", title="held-out crops: fitted rotation")
+    left.legend(fontsize=8)
+    left.grid(alpha=0.3)
+    right.grid(alpha=0.3)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
