@@ -12,9 +12,9 @@ The pipeline of PVN3D / MV6D on the fused point cloud of one scene, in the refer
 3. Keypoint voting: for every object with at least ``min_points`` refined points, the 8 keypoint
    vote sets ``point + keypoint_offset_j`` and the centre votes of the refined points (9 sets per
    object, all objects in one batched call) are clustered; their modes are the keypoints. With an
-   object keypoint network (``MV6DNet.object_net``, ``mv6d.model.object_keypoints``), the 9 vote
-   sets come from it instead: it sees each object's refined points at once, recentred on the
-   voted centre.
+   object keypoint network (``MV6DNet.object_net``, ``mv6d.model.object_keypoints``), the 9
+   keypoints come from it instead (no clustering: it regresses one set per object from the
+   object's refined points, recentred on the voted centre; every point carries it as its votes).
 4. Fit: the least-squares rigid transform (Kabsch) from the model keypoints (object frame) to the
    clustered ones gives ``T_ref_obj``; with ``T_world_ref`` also ``T_world_obj = T_world_ref @
    T_ref_obj``.
@@ -395,7 +395,13 @@ def poses_from_predictions(
         object_centre_votes = {o: votes9[o][:, NUM_KEYPOINTS] for o in votes9}
     kp_modes: dict[int, np.ndarray] = {}
     kp_inliers: dict[int, np.ndarray] = {}
-    if clustered:
+    if clustered and object_net is not None:
+        # The object network gives one set of keypoints per object (every point carries it):
+        # nothing to cluster, every vote is an inlier.
+        for obj_id in clustered:
+            kp_modes[obj_id] = votes9[obj_id][0].cpu().numpy().astype(np.float64)
+            kp_inliers[obj_id] = np.ones((NUM_KEYPOINTS + 1, refined_idx[obj_id].numel()), dtype=bool)
+    elif clustered:
         sets = []
         for obj_id in clustered:
             sets.extend(object_kp_votes[obj_id][:, j] for j in range(NUM_KEYPOINTS))

@@ -478,15 +478,18 @@ def _discussion(docs: dict[str, dict]) -> str:
         ms = _all(_run(d, "mv6d", 3), "adds_auc")
         below = _all(_run(d, "mv6d", 3), "adds_or_add_below_pct")
         parts.append(
-            f"All our numbers are far below the paper's (FixCam mv6d: ADD(-S) AUC {m:.1f} vs 94.8, ADD-S AUC "
+            f"All our numbers are below the paper's (FixCam mv6d: ADD(-S) AUC {m:.1f} vs 94.8, ADD-S AUC "
             f"{ms:.1f} vs 96.9, ADD(-S) < 2 cm {below:.1f}% vs 96.5%). The gap lies in the checkpoint, not "
             "the protocol (the metric code is checked against brute-force references in "
             "`tests/test_eval_metrics.py`): a 1.24 M-parameter network, 1,024 points per view, a few hours "
             "of training on two CPU cores (`docs/experiments.md`), against the paper's full network trained "
             "on 8,333 scenes per dataset. "
             f"ADD-S, which forgives a wrong rotation about a symmetric-looking shape, reaches {ms:.1f}, "
-            f"while ADD (= ADD(-S) here, no class is symmetric) stays at {m:.1f}: the objects are found and "
-            "placed roughly, most of their rotations are not, so few objects are within 2 cm in ADD."
+            f"while ADD (= ADD(-S) here, no class is symmetric) stays at {m:.1f}"
+            + (": the objects are found and placed roughly, most of their rotations are not, so few objects "
+               "are within 2 cm in ADD." if below < 50 else
+               f": {below:.0f}% of the objects are within 2 cm in ADD; the rest are mostly objects not found "
+               "or turned by tens of degrees (the pose-error table above).")
         )
         rot = pose_error_stats(_run(d, "mv6d", 3))
         if rot["rot_median_deg"] is not None:
@@ -518,11 +521,11 @@ def _discussion(docs: dict[str, dict]) -> str:
             )
         if not paper_order and c is not None and m is not None and c >= m:
             parts.append(
-                "That cosypose is level with or ahead of mv6d is plausible for this checkpoint: it averages "
-                "three independent single-view estimates of each object with a robust fit, which damps a weak "
-                "network's per-view vote errors, whereas the paper's advantage of fusing points comes from a "
-                "network trained well enough to exploit the fused cloud. We have not verified this "
-                "explanation (a better checkpoint, rerun with the same command, would test it). "
+                "A possible reason, not verified: cosypose averages three independent single-view estimates of "
+                "each object with a robust fit, which damps per-view errors, and each of its single-view crops is "
+                "exactly aligned, whereas the paper's advantage of fusing points comes from a network trained on "
+                "fused clouds for much longer. The pose-error table above shows where each is better (objects "
+                "found, rotation and translation errors). "
             )
         parts.append("\n\n")
     parts.append(_unknown_cams_discussion(docs))

@@ -169,7 +169,8 @@ def test_inference_takes_the_object_networks_votes():
     without = poses_from_predictions(pts, logits, c_off, garbage, MODEL_KEYPOINTS, InferenceConfig(), RADII)
     net = OracleObjectNet(scene, centres)
     with_net = poses_from_predictions(
-        pts, logits, c_off, garbage, MODEL_KEYPOINTS, InferenceConfig(), RADII, object_net=net, point_features=feats
+        pts, logits, c_off, garbage, MODEL_KEYPOINTS, InferenceConfig(object_net_passes=1), RADII,
+        object_net=net, point_features=feats,
     )
     assert sorted(net.classes) == sorted(label_of_obj_id(o.obj_id) - 1 for o in OBJECTS)
     for k, obj in enumerate(OBJECTS):
@@ -177,6 +178,8 @@ def test_inference_takes_the_object_networks_votes():
         assert o.found
         assert add_m(o.T_ref_obj, scene.T_ref_obj[k], MODEL_POINTS[obj.obj_id]) < 1e-4
         np.testing.assert_allclose(o.keypoint_votes, np.broadcast_to(scene.keypoints_ref[k, :8], o.keypoint_votes.shape), atol=1e-6)
+        assert o.keypoint_inliers.all() and o.keypoint_inliers.shape == (9, o.refined_mask.sum())
+        np.testing.assert_allclose(o.keypoints, scene.keypoints_ref[k], atol=1e-6)
         assert add_m(without.objects[obj.obj_id].T_ref_obj, scene.T_ref_obj[k], MODEL_POINTS[obj.obj_id]) > 0.01
     with pytest.raises(ValueError, match="point_features"):
         poses_from_predictions(pts, logits, c_off, k_off, MODEL_KEYPOINTS, InferenceConfig(), RADII, object_net=net)
