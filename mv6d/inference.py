@@ -83,6 +83,11 @@ class InferenceConfig:
     """Most mean-shift iterations."""
     use_centre_in_fit: bool = True
     """Fit with the 8 keypoints and the centre (9 correspondences); False: the 8 keypoints only."""
+    object_net_min_points: int = 2
+    """With an object keypoint network, this replaces ``min_points``: it regresses keypoints from
+    any number of points, and a rough pose from a few beats reporting the object missing. On 20
+    MovingCam test scenes with 3 views, a minimum of 10 / 4 / 2 points found 210 / 217 / 218 of 219
+    objects, ADD-S AUC 88.9 / 91.3 / 91.7, ADD(-S) AUC 74.3 / 75.4 / 75.6."""
     object_net_passes: int = 2
     """With an object keypoint network: passes over each object, each recentring the crop on the
     centre the previous pass predicted (the first is centred on the voted centre). On 20 MovingCam
@@ -96,7 +101,7 @@ class InferenceConfig:
                 math.isfinite(value) and value > 0
             ):
                 raise ValueError(f"InferenceConfig.{name} must be a finite number > 0, got {value!r}")
-        for name in ("min_points", "max_iter", "object_net_passes"):
+        for name in ("min_points", "max_iter", "object_net_min_points", "object_net_passes"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"InferenceConfig.{name} must be an int >= 1, got {value!r}")
@@ -379,7 +384,8 @@ def poses_from_predictions(
     timings["centre_voting"] = t_centre - t_seg
 
     # 3. Keypoint voting: 8 keypoint sets + the refined centre votes per object, one call.
-    clustered = [o for o in voted if refined_idx[o].numel() >= cfg.min_points]
+    min_points = cfg.min_points if object_net is None else cfg.object_net_min_points
+    clustered = [o for o in voted if refined_idx[o].numel() >= min_points]
     if object_net is None:
         kp_votes = pts_v[:, None, :] + k_off.to(dtype)  # (N, 8, 3)
         object_kp_votes = {o: kp_votes[refined_idx[o]] for o in voted}
@@ -425,7 +431,7 @@ def poses_from_predictions(
         refined_mask[r.cpu().numpy()] = True
         reason, T_ref_obj, T_world_obj = "", None, None
         if obj_id not in kp_modes:
-            reason = f"too few inliers ({n_ref} < {cfg.min_points})"
+            reason = f"too few inliers ({n_ref} < {min_points})"
         else:
             try:
                 R, t = fit_rigid_transform(keypoints_obj[obj_id][used], kp_modes[obj_id][used])

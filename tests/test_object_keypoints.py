@@ -280,3 +280,25 @@ def test_a_second_pass_recentres_the_crops_on_the_predicted_centre():
             d, _ = cKDTree(own - centre).query(xyz.double().numpy())
             assert d.max() < 1e-5
         assert add_m(trace.objects[obj.obj_id].T_ref_obj, scene.T_ref_obj[k], MODEL_POINTS[obj.obj_id]) < 1e-4
+
+
+def test_with_an_object_net_a_few_points_are_enough():
+    from test_inference import _drop_and_shrink
+
+    scene = make_scene(np.random.default_rng(7))
+    preds = _drop_and_shrink(oracle_predictions(scene), drop=OBJECTS[0].obj_id, keep_three_of=OBJECTS[1].obj_id)
+    _, logits, c_off, k_off = preds
+    pts = torch.as_tensor(scene.points)
+    feats = torch.zeros(len(pts), 6, dtype=torch.float64)
+    cfg = InferenceConfig()
+    assert cfg.object_net_min_points <= 3 < cfg.min_points
+    plain = poses_from_predictions(pts, logits, c_off, k_off, MODEL_KEYPOINTS, cfg, RADII)
+    assert not plain.objects[OBJECTS[1].obj_id].found  # 3 points < min_points
+    net = OracleObjectNet(scene, scene.keypoints_ref[:, -1])
+    with_net = poses_from_predictions(pts, logits, c_off, k_off, MODEL_KEYPOINTS, cfg, RADII, object_net=net, point_features=feats)
+    few = with_net.objects[OBJECTS[1].obj_id]
+    assert few.found and few.refined_mask.sum() == 3
+    assert add_m(few.T_ref_obj, scene.T_ref_obj[1], MODEL_POINTS[OBJECTS[1].obj_id]) < 1e-4
+    strict = InferenceConfig(object_net_min_points=4)
+    missing = poses_from_predictions(pts, logits, c_off, k_off, MODEL_KEYPOINTS, strict, RADII, object_net=net, point_features=feats)
+    assert missing.objects[OBJECTS[1].obj_id].reason == "too few inliers (3 < 4)"
