@@ -386,39 +386,38 @@ def poses_from_predictions(
     # 3. Keypoint voting: 8 keypoint sets + the refined centre votes per object, one call.
     min_points = cfg.min_points if object_net is None else cfg.object_net_min_points
     clustered = [o for o in voted if refined_idx[o].numel() >= min_points]
-    if object_net is None:
-        kp_votes = pts_v[:, None, :] + k_off.to(dtype)  # (N, 8, 3)
-        object_kp_votes = {o: kp_votes[refined_idx[o]] for o in voted}
-        object_centre_votes = {o: centre_votes[refined_idx[o]] for o in voted}
-    else:
-        votes9 = _object_net_votes(
-            object_net, pts_v, feats.to(dtype), refined_idx, centres, clustered, cfg.object_net_passes
-        )
-        object_kp_votes = {
-            o: votes9[o][:, :NUM_KEYPOINTS] if o in votes9 else pts_v.new_zeros((refined_idx[o].numel(), NUM_KEYPOINTS, 3))
-            for o in voted
-        }
-        object_centre_votes = {o: votes9[o][:, NUM_KEYPOINTS] for o in votes9}
     kp_modes: dict[int, np.ndarray] = {}
     kp_inliers: dict[int, np.ndarray] = {}
-    if clustered and object_net is not None:
-        # The object network gives one set of keypoints per object (every point carries it):
-        # nothing to cluster, every vote is an inlier.
-        for obj_id in clustered:
-            kp_modes[obj_id] = votes9[obj_id][0].cpu().numpy().astype(np.float64)
-            kp_inliers[obj_id] = np.ones((NUM_KEYPOINTS + 1, refined_idx[obj_id].numel()), dtype=bool)
-    elif clustered:
-        sets = []
-        for obj_id in clustered:
-            sets.extend(object_kp_votes[obj_id][:, j] for j in range(NUM_KEYPOINTS))
-            sets.append(object_centre_votes[obj_id])
-        votes, vmask = _pack(sets)
-        result = mean_shift(votes, vmask, bandwidth=cfg.bandwidth_m, max_iter=cfg.max_iter)
-        modes = result.modes.cpu().numpy().astype(np.float64).reshape(len(clustered), NUM_KEYPOINTS + 1, 3)
-        inliers = result.inliers.cpu().numpy().reshape(len(clustered), NUM_KEYPOINTS + 1, -1)
-        for i, obj_id in enumerate(clustered):
-            kp_modes[obj_id] = modes[i]
-            kp_inliers[obj_id] = inliers[i, :, : refined_idx[obj_id].numel()]
+    if object_net is None:
+        kp_votes = pts_v[:, None, :] + k_off.to(dtype)  # (N, 8, 3)
+        refined_kp_votes = {o: kp_votes[refined_idx[o]] for o in voted}
+        if clustered:
+            sets = []
+            for obj_id in clustered:
+                sets.extend(refined_kp_votes[obj_id][:, j] for j in range(NUM_KEYPOINTS))
+                sets.append(centre_votes[refined_idx[obj_id]])
+            votes, vmask = _pack(sets)
+            result = mean_shift(votes, vmask, bandwidth=cfg.bandwidth_m, max_iter=cfg.max_iter)
+            modes = result.modes.cpu().numpy().astype(np.float64).reshape(len(clustered), NUM_KEYPOINTS + 1, 3)
+            inliers = result.inliers.cpu().numpy().reshape(len(clustered), NUM_KEYPOINTS + 1, -1)
+            for i, obj_id in enumerate(clustered):
+                kp_modes[obj_id] = modes[i]
+                kp_inliers[obj_id] = inliers[i, :, : refined_idx[obj_id].numel()]
+    else:
+        # One set of keypoints per object: nothing to cluster. Every refined point carries it
+        # as its votes (all inliers), so the trace keeps the point-wise layout.
+        regressed = _object_net_keypoints(
+            object_net, pts_v, feats.to(dtype), refined_idx, centres, clustered, cfg.object_net_passes
+        )
+        refined_kp_votes = {}
+        for obj_id in voted:
+            n_ref = refined_idx[obj_id].numel()
+            if obj_id in regressed:
+                refined_kp_votes[obj_id] = regressed[obj_id][:NUM_KEYPOINTS].expand(n_ref, -1, -1)
+                kp_modes[obj_id] = regressed[obj_id].cpu().numpy().astype(np.float64)
+                kp_inliers[obj_id] = np.ones((NUM_KEYPOINTS + 1, n_ref), dtype=bool)
+            else:
+                refined_kp_votes[obj_id] = pts_v.new_zeros((n_ref, NUM_KEYPOINTS, 3))
     t_kp = now()
     timings["keypoint_voting"] = t_kp - t_centre
 
@@ -448,7 +447,7 @@ def poses_from_predictions(
             centre_votes=centre_votes[indices[obj_id]].cpu().numpy().astype(np.float64),
             centre=centres[obj_id],
             refined_mask=refined_mask,
-            keypoint_votes=object_kp_votes[obj_id].cpu().numpy().astype(np.float64),
+            keypoint_votes=refined_kp_votes[obj_id].cpu().numpy().astype(np.float64),
             keypoints=kp_modes.get(obj_id),
             keypoint_inliers=kp_inliers.get(obj_id, np.zeros((NUM_KEYPOINTS + 1, n_ref), dtype=bool)),
             T_ref_obj=T_ref_obj,
@@ -473,7 +472,7 @@ def poses_from_predictions(
     return trace
 
 
-def _object_net_votes(
+def _object_net_keypoints(
     net: ObjectKeypointNet,
     points: torch.Tensor,
     features: torch.Tensor,
@@ -482,13 +481,12 @@ def _object_net_votes(
     obj_ids: list[int],
     passes: int = 1,
 ) -> dict[int, torch.Tensor]:
-    """``obj_id -> (n, 9, 3)`` votes (8 keypoints, then the centre) of the object network for
-    each object's ``n`` refined points, in the frame of ``points``; all objects in one batch.
+    """``obj_id -> (9, 3)`` keypoints (8, then the centre) the object network regresses from each
+    object's refined points, in the frame of ``points``; all objects in one batch.
 
     Each crop is drawn as in training: ``num_points`` of the refined points, evenly spaced in
     point order where there are more (deterministic), all of them cycled where there are fewer
-    (the max pool is unchanged by repeated points). The network regresses one set of keypoints
-    per crop, so every refined point carries the same votes.
+    (the max pool is unchanged by repeated points).
     """
     if not obj_ids:
         return {}
@@ -515,7 +513,7 @@ def _object_net_votes(
             centre_t = keypoints[:, -1]
     finally:
         net.train(was)
-    return {o: keypoints[i].expand(refined_idx[o].numel(), -1, -1) for i, o in enumerate(obj_ids)}
+    return {o: keypoints[i] for i, o in enumerate(obj_ids)}
 
 
 def _module_device(model: torch.nn.Module) -> torch.device:

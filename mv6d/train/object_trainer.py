@@ -29,6 +29,7 @@ from mv6d.data.dataset import CLASS_OBJ_IDS, LoaderConfig, MultiViewDataset
 from mv6d.data.format import load_scene_camera, scene_dir
 from mv6d.data.models import ObjectModel
 from mv6d.model.object_keypoints import ObjectKeypointNet, ObjectNetConfig
+from mv6d.geometry.se3 import rotation_angle_rad
 from mv6d.pose.fit import fit_rigid_transform
 from mv6d.train.object_crops import CropJitter, ObjectCropSet, batch_of_crops, crops_of_sample
 
@@ -82,11 +83,6 @@ def build_crop_set(dataset: MultiViewDataset, radius_m: Mapping[int, float], pro
     return ObjectCropSet.concatenate(parts)
 
 
-def _rotation_error_deg(R_est: np.ndarray, R_true: np.ndarray) -> float:
-    cos = (np.trace(R_est.T @ R_true) - 1.0) / 2.0
-    return math.degrees(math.acos(min(1.0, max(-1.0, cos))))
-
-
 @torch.no_grad()
 def evaluate_object_net(
     net: ObjectKeypointNet,
@@ -121,7 +117,7 @@ def evaluate_object_net(
             except ValueError:  # collapsed keypoints: as wrong as a rotation gets
                 rot.append(180.0)
             else:
-                rot.append(_rotation_error_deg(R_est, R_true))
+                rot.append(math.degrees(float(rotation_angle_rad(R_est, R_true))))
             centre.append(float(np.linalg.norm(kp[b, -1] - true[b, -1])))
     net.train(was)
     rot_a = np.asarray(rot)
