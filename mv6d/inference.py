@@ -93,6 +93,11 @@ class InferenceConfig:
     centre the previous pass predicted (the first is centred on the voted centre). On 20 MovingCam
     test scenes with 3 views, 1 / 2 / 3 passes gave ADD(-S) AUC 73.7 / 74.3 / 74.7 and a median
     translation error of 7.1 / 6.3 / 6.4 mm."""
+    object_net_draws: int = 1
+    """With an object keypoint network: crops drawn from each object's refined points per pass,
+    their keypoints averaged. The first draw is evenly spaced in point order, the others are
+    random subsets from a fixed seed (deterministic); more draws see more of a large object's
+    points than one crop of ``num_points``."""
 
     def __post_init__(self) -> None:
         for name in ("bandwidth_m", "refine_radius_factor"):
@@ -101,7 +106,7 @@ class InferenceConfig:
                 math.isfinite(value) and value > 0
             ):
                 raise ValueError(f"InferenceConfig.{name} must be a finite number > 0, got {value!r}")
-        for name in ("min_points", "max_iter", "object_net_min_points", "object_net_passes"):
+        for name in ("min_points", "max_iter", "object_net_min_points", "object_net_passes", "object_net_draws"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"InferenceConfig.{name} must be an int >= 1, got {value!r}")
@@ -407,7 +412,8 @@ def poses_from_predictions(
         # One set of keypoints per object: nothing to cluster. Every refined point carries it
         # as its votes (all inliers), so the trace keeps the point-wise layout.
         regressed = _object_net_keypoints(
-            object_net, pts_v, feats.to(dtype), refined_idx, centres, clustered, cfg.object_net_passes
+            object_net, pts_v, feats.to(dtype), refined_idx, centres, clustered, cfg.object_net_passes,
+            cfg.object_net_draws,
         )
         refined_kp_votes = {}
         for obj_id in voted:
@@ -480,26 +486,36 @@ def _object_net_keypoints(
     centres: Mapping[int, np.ndarray],
     obj_ids: list[int],
     passes: int = 1,
+    draws: int = 1,
 ) -> dict[int, torch.Tensor]:
     """``obj_id -> (9, 3)`` keypoints (8, then the centre) the object network regresses from each
-    object's refined points, in the frame of ``points``; all objects in one batch.
+    object's refined points, in the frame of ``points``; all objects and draws in one batch.
 
-    Each crop is drawn as in training: ``num_points`` of the refined points, evenly spaced in
-    point order where there are more (deterministic), all of them cycled where there are fewer
-    (the max pool is unchanged by repeated points).
+    Each crop is drawn as in training: ``num_points`` of the refined points, where there are
+    more evenly spaced in point order (the first draw) or a random subset (further draws, fixed
+    seed), all of them cycled where there are fewer (the max pool is unchanged by repeated
+    points). The keypoints of an object's ``draws`` crops are averaged.
     """
     if not obj_ids:
         return {}
     P = net.cfg.num_points
+    gen = torch.Generator().manual_seed(0)
     crop_pts, feats, cls = [], [], []
     for o in obj_ids:
         r = refined_idx[o]
         n = r.numel()
-        pick = torch.linspace(0, n - 1, P, device=r.device).round().long() if n > P else torch.arange(P, device=r.device) % n
-        crop_pts.append(points[r[pick]])
-        feats.append(features[r[pick]])
-        cls.append(CLASS_OBJ_IDS.index(o))
-    pts_t, feats_t = torch.stack(crop_pts), torch.stack(feats)
+        for d in range(draws):
+            if n <= P:
+                pick = torch.arange(P) % n
+            elif d == 0:
+                pick = torch.linspace(0, n - 1, P).round().long()
+            else:
+                pick = torch.randperm(n, generator=gen)[:P]
+            pick = pick.to(r.device)
+            crop_pts.append(points[r[pick]])
+            feats.append(features[r[pick]])
+            cls.append(CLASS_OBJ_IDS.index(o))
+    pts_t, feats_t = torch.stack(crop_pts), torch.stack(feats)  # (O * draws, P, 3|6)
     centre_t = torch.stack([torch.as_tensor(centres[o], dtype=points.dtype, device=points.device) for o in obj_ids])
     param = next(net.parameters())
     classes = torch.tensor(cls, dtype=torch.int64, device=param.device)
@@ -507,9 +523,11 @@ def _object_net_keypoints(
     net.eval()
     try:
         for _ in range(passes):
-            xyz = pts_t - centre_t[:, None, :]
+            crop_centres = centre_t.repeat_interleave(draws, dim=0)
+            xyz = pts_t - crop_centres[:, None, :]
             offsets = net(xyz.to(param), feats_t.to(param), classes).to(points.dtype)
-            keypoints = ObjectKeypointNet.keypoints_from_votes(xyz, offsets) + centre_t[:, None, :]
+            per_draw = ObjectKeypointNet.keypoints_from_votes(xyz, offsets) + crop_centres[:, None, :]
+            keypoints = per_draw.reshape(len(obj_ids), draws, -1, 3).mean(dim=1)
             centre_t = keypoints[:, -1]
     finally:
         net.train(was)

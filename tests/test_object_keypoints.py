@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -302,3 +303,97 @@ def test_with_an_object_net_a_few_points_are_enough():
     strict = InferenceConfig(object_net_min_points=4)
     missing = poses_from_predictions(pts, logits, c_off, k_off, MODEL_KEYPOINTS, strict, RADII, object_net=net, point_features=feats)
     assert missing.objects[OBJECTS[1].obj_id].reason == "too few inliers (3 < 4)"
+
+
+def test_several_draws_average_the_keypoints_of_distinct_crops():
+    scene = make_scene(np.random.default_rng(8))  # 400 points per object > num_points
+    _, logits, c_off, k_off = oracle_predictions(scene)
+    pts = torch.as_tensor(scene.points)
+    feats = torch.zeros(len(pts), 6, dtype=torch.float64)
+    net = OracleObjectNet(scene, scene.keypoints_ref[:, -1])
+    seen = []
+
+    def forward(xyz, features, class_index):
+        # Keypoints that depend on the crop: all 9 at the crop's mean point.
+        seen.append(xyz.clone())
+        return xyz.mean(dim=1, keepdim=True)[:, :, None, :].expand(-1, -1, 9, -1) - xyz[:, :, None, :]
+
+    net.forward = forward
+    traces = {
+        d: poses_from_predictions(
+            pts, logits, c_off, k_off, MODEL_KEYPOINTS, InferenceConfig(object_net_passes=1, object_net_draws=d),
+            RADII, object_net=net, point_features=feats,
+        )  # fmt: skip
+        for d in (1, 3)
+    }
+    one, three = seen
+    P = net.cfg.num_points
+    assert one.shape == (len(OBJECTS), P, 3) and three.shape == (3 * len(OBJECTS), P, 3)
+    order = sorted(o.obj_id for o in OBJECTS)  # crops come in class order, draws of an object together
+    for k, obj in enumerate(OBJECTS):
+        i = order.index(obj.obj_id)
+        centre = traces[1].objects[obj.obj_id].centre
+        own = scene.points[scene.instance == k] - centre
+        crops = three[3 * i : 3 * i + 3].double().numpy()
+        torch.testing.assert_close(three[3 * i], one[i])  # the first draw is the single draw
+        for crop in crops:  # each crop: P distinct points of the object
+            d, j = cKDTree(own).query(crop)
+            assert d.max() < 1e-6 and len(set(j.tolist())) == P
+        assert not np.allclose(crops[1], crops[2])
+        expected = centre + crops.mean(axis=1).mean(axis=0)
+        np.testing.assert_allclose(traces[3].objects[obj.obj_id].keypoints, np.tile(expected, (9, 1)), atol=1e-6)
+        np.testing.assert_allclose(traces[1].objects[obj.obj_id].keypoints[0], centre + crops[0].mean(axis=0), atol=1e-6)
+    again = poses_from_predictions(
+        pts, logits, c_off, k_off, MODEL_KEYPOINTS, InferenceConfig(object_net_passes=1, object_net_draws=3),
+        RADII, object_net=net, point_features=feats,
+    )  # fmt: skip
+    torch.testing.assert_close(seen[-1], three)  # a fixed seed: the same crops every call
+    for obj in OBJECTS:
+        np.testing.assert_array_equal(again.objects[obj.obj_id].keypoints, traces[3].objects[obj.obj_id].keypoints)
+    with pytest.raises(ValueError, match="object_net_draws"):
+        InferenceConfig(object_net_draws=0)
+
+
+def test_crop_subset_keeps_each_crops_points_and_surroundings(sample):
+    radii = {s.obj_id: _radius(s) for s in SHAPES}
+    one = crops_of_sample(sample, radii)
+    both = ObjectCropSet.concatenate([one, one])
+    ids = [len(one) + 1, 0, len(one) - 1]
+    sub = both.subset(ids)
+    assert len(sub) == 3 and both.subset(np.arange(len(both))) is both
+    for new, old in enumerate(ids):
+        for name in ("class_index", "keypoints", "radius_m", "scene_ids"):
+            np.testing.assert_array_equal(getattr(sub, name)[new], getattr(both, name)[old])
+        np.testing.assert_array_equal(sub.points[sub.start[new] : sub.start[new + 1]], both.points[both.start[old] : both.start[old + 1]])
+        np.testing.assert_array_equal(
+            sub.near_features[sub.near_start[new] : sub.near_start[new + 1]],
+            both.near_features[both.near_start[old] : both.near_start[old + 1]],
+        )
+    assert len(both.subset([])) == 0
+
+
+def test_train_objects_extends_its_crop_cache_and_warm_starts(tmp_path):
+    data = write_tiny_dataset(tmp_path / "data", scene_ids=(0, 1, 2, 9))
+    cfg = tiny_model_config()
+    torch.manual_seed(0)
+    base = save_checkpoint(tmp_path / "base.pt", MV6DNet(cfg), None, None, 7, 1, cfg)
+    out = tmp_path / "objects"
+    kw = dict(data=data, out=out, epochs=1, batch_size=4, test_scenes=0, progress=False)
+    assert train_objects(checkpoint=base, scenes=1, **kw) == 0
+    first = ObjectCropSet.load(out / "crops_train.npz")
+    assert set(first.scene_ids.tolist()) == {0}
+    assert train_objects(checkpoint=base, scenes=2, **kw) == 0
+    grown = ObjectCropSet.load(out / "crops_train.npz")
+    assert set(grown.scene_ids.tolist()) == {0, 1}
+    kept = grown.subset(np.flatnonzero(grown.scene_ids == 0))  # scene 0 was not rebuilt
+    np.testing.assert_array_equal(kept.points, first.points)
+    with pytest.raises(SystemExit, match="--warm-start needs an object network"):
+        train_objects(checkpoint=base, warm_start=True, **kw)
+    trained = out / "checkpoint.pt"
+    shutil.copy(trained, tmp_path / "trained.pt")
+    assert train_objects(checkpoint=tmp_path / "trained.pt", warm_start=True, lr=1e-12, out=tmp_path / "warm",
+                         **{k: v for k, v in kw.items() if k != "out"}) == 0  # fmt: skip
+    before, _ = load_model(tmp_path / "trained.pt")
+    after, _ = load_model(tmp_path / "warm" / "checkpoint.pt")
+    for name, value in before.object_net.named_parameters():  # a vanishing rate keeps the weights
+        torch.testing.assert_close(dict(after.object_net.named_parameters())[name], value, msg=name)

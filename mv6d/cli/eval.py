@@ -32,6 +32,7 @@ def eval_checkpoint(
     device: str = "cpu",
     threads: int | None = None,
     object_net_passes: int | None = None,
+    object_net_draws: int | None = None,
     progress: bool = True,
 ) -> int:
     """Evaluate a checkpoint with MV6D and the PVN3D / CosyPose baselines on the same scenes, and
@@ -58,6 +59,8 @@ def eval_checkpoint(
         threads: torch CPU threads (default: torch's choice).
         object_net_passes: Passes of the object keypoint network over each object, each
             recentred on the previous pass's centre (checkpoints that carry one); default:
+            ``InferenceConfig``'s.
+        object_net_draws: Crops drawn per object and pass, their keypoints averaged; default:
             ``InferenceConfig``'s.
         progress: Show a progress bar over the scenes.
 
@@ -92,9 +95,8 @@ def eval_checkpoint(
         torch.set_num_threads(threads)
     try:
         ids = select_scene_ids(Path(data), split, scenes)
-        inference_cfg = (
-            InferenceConfig() if object_net_passes is None else InferenceConfig(object_net_passes=object_net_passes)
-        )
+        overrides = {"object_net_passes": object_net_passes, "object_net_draws": object_net_draws}
+        inference_cfg = InferenceConfig(**{k: v for k, v in overrides.items() if v is not None})
     except ValueError as exc:
         raise SystemExit(f"mv6d eval: {exc}") from None
     model, cfg = load_model(checkpoint, map_location=device)

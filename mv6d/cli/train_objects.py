@@ -18,13 +18,14 @@ def train_objects(
     models: Path | None = None,
     threads: int | None = None,
     seed: int = 0,
+    warm_start: bool = False,
     progress: bool = True,
 ) -> int:
     """Train an object keypoint network (``mv6d.model.object_keypoints``) on ground-truth crops
     of DATA's training scenes and write OUT/checkpoint.pt: CHECKPOINT unchanged (point-wise
     weights, optimiser and scheduler states), plus the object network, which replaces the point-wise keypoint votes at
-    inference. OUT also gets the crops (crops_train.npz, crops_test.npz, rebuilt only when
-    missing) and metrics.jsonl (loss per epoch; on the test crops, the fitted rotations' median
+    inference. OUT also gets the crops (crops_train.npz, crops_test.npz; a cached file is
+    extended with the crops of the scenes it lacks) and metrics.jsonl (loss per epoch; on the test crops, the fitted rotations' median
     error and share under 15 degrees every --eval-every epochs) and training.png (their curves).
     The checkpoint is written
     atomically after every epoch.
@@ -43,10 +44,13 @@ def train_objects(
         models: Object models folder; default: DATA/models, else the project's assets/models.
         threads: torch CPU threads; default: torch's choice.
         seed: Seed of the crop draws and the initial weights.
+        warm_start: Start from CHECKPOINT's object network (its config and weights) instead of
+            new weights, e.g. to go on training it on more scenes.
         progress: Show progress bars.
     """
     import json
 
+    import numpy as np
     import torch
 
     from mv6d.data.format import load_split_json
@@ -84,12 +88,16 @@ def train_objects(
 
     def crops(which: str, ids: list[int]) -> ObjectCropSet:
         path = out / f"crops_{which}.npz"
-        if path.is_file():
-            return ObjectCropSet.load(path)
-        dataset = crop_dataset(data, which, ids, obj_models, cfg.points_per_view, seed)
-        result = build_crop_set(dataset, radius, progress=progress)
+        cached = ObjectCropSet.load(path) if path.is_file() else None
+        have = set() if cached is None else set(cached.scene_ids.tolist())
+        missing = [i for i in ids if i not in have]
+        if not missing:
+            return cached.subset(np.flatnonzero(np.isin(cached.scene_ids, ids)))
+        dataset = crop_dataset(data, which, missing, obj_models, cfg.points_per_view, seed)
+        built = build_crop_set(dataset, radius, progress=progress)
+        result = built if cached is None else ObjectCropSet.concatenate([cached, built])
         result.save(path)
-        return result
+        return result.subset(np.flatnonzero(np.isin(result.scene_ids, ids)))
 
     train_ids = split["train"][:scenes] if scenes is not None else split["train"]
     train_crops = crops("train", train_ids)
@@ -97,8 +105,15 @@ def train_objects(
     print(f"{len(train_crops)} training crops from {len(train_ids)} scenes"
           + (f", {len(test_crops)} test crops" if test_crops is not None else ""))
 
-    net_cfg = ObjectNetConfig(num_classes=cfg.num_classes - 1, num_keypoints=cfg.num_keypoints)
-    net = ObjectKeypointNet(net_cfg)
+    if warm_start:
+        if cfg.object_net is None:
+            raise SystemExit(f"mv6d train-objects: --warm-start needs an object network in {checkpoint}, it has none")
+        net_cfg = cfg.object_net
+        net = ObjectKeypointNet(net_cfg)
+        net.load_state_dict(_object_net_state(checkpoint))
+    else:
+        net_cfg = ObjectNetConfig(num_classes=cfg.num_classes - 1, num_keypoints=cfg.num_keypoints)
+        net = ObjectKeypointNet(net_cfg)
     log_path = out / "metrics.jsonl"
     log_path.write_text("")
 
@@ -116,3 +131,11 @@ def train_objects(
     print(f"curves: {plot_object_training(rows, out / 'training.png')}")
     print(f"checkpoint: {out / 'checkpoint.pt'}")
     return 0
+
+
+def _object_net_state(checkpoint: Path) -> dict:
+    """The ``object_net.*`` weights of a checkpoint, prefix removed."""
+    from mv6d.train.checkpoint import load_checkpoint
+
+    model = load_checkpoint(checkpoint)["model"]
+    return {k.removeprefix("object_net."): v for k, v in model.items() if k.startswith("object_net.")}

@@ -93,6 +93,26 @@ class ObjectCropSet:
             near_features=cat("near_features"), scene_ids=cat("scene_ids"),
         )  # fmt: skip
 
+    def subset(self, ids: Sequence[int] | np.ndarray) -> ObjectCropSet:
+        """The crops ``ids`` (in that order), with their points and surroundings."""
+        ids = np.asarray(ids, dtype=np.int64)
+        if len(ids) == len(self) and np.array_equal(ids, np.arange(len(self))):
+            return self
+
+        def gather(start: np.ndarray, *arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+            counts = start[ids + 1] - start[ids]
+            rows = np.concatenate([np.arange(start[m], start[m + 1]) for m in ids]) if len(ids) else np.zeros(0, np.int64)
+            new_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+            return (new_start, *(a[rows] for a in arrays))
+
+        start, points, features = gather(self.start, self.points, self.features)
+        near_start, near_points, near_features = gather(self.near_start, self.near_points, self.near_features)
+        return ObjectCropSet(
+            class_index=self.class_index[ids], keypoints=self.keypoints[ids], radius_m=self.radius_m[ids],
+            start=start, points=points, features=features, near_start=near_start,
+            near_points=near_points, near_features=near_features, scene_ids=self.scene_ids[ids],
+        )  # fmt: skip
+
     def save(self, path) -> None:
         np.savez_compressed(path, **{k: getattr(self, k) for k in self.__dataclass_fields__})
 
