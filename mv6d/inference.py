@@ -45,7 +45,7 @@ from mv6d.data.dataset import (
 from mv6d.data.models import NUM_KEYPOINTS
 from mv6d.geometry.se3 import compose, make_transform, validate_transform
 from mv6d.metrics import ObjectResult, pose_errors
-from mv6d.model.object_keypoints import ObjectKeypointNet
+from mv6d.model.object_keypoints import ObjectKeypointNet, refine_keypoints
 from mv6d.pose.fit import fit_rigid_transform
 from mv6d.pose.meanshift import mean_shift
 
@@ -98,6 +98,10 @@ class InferenceConfig:
     their keypoints averaged. The first draw is evenly spaced in point order, the others are
     random subsets from a fixed seed (deterministic); more draws see more of a large object's
     points than one crop of ``num_points``."""
+    object_refine_steps: int = 2
+    """With an object refiner network (``MV6DNet.object_refiner``): refinement steps after the
+    object network's passes, each in the frame of the pose fitted to the previous keypoints;
+    0 turns the refiner off."""
 
     def __post_init__(self) -> None:
         for name in ("bandwidth_m", "refine_radius_factor"):
@@ -110,6 +114,9 @@ class InferenceConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"InferenceConfig.{name} must be an int >= 1, got {value!r}")
+        value = self.object_refine_steps
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+            raise ValueError(f"InferenceConfig.object_refine_steps must be an int >= 0, got {value!r}")
         if not isinstance(self.use_centre_in_fit, bool):
             raise ValueError(
                 f"InferenceConfig.use_centre_in_fit must be a bool, got {self.use_centre_in_fit!r}"
@@ -287,6 +294,7 @@ def poses_from_predictions(
     view_index: torch.Tensor | np.ndarray | None = None,
     object_net: ObjectKeypointNet | None = None,
     point_features: torch.Tensor | None = None,
+    object_refiner: ObjectKeypointNet | None = None,
 ) -> Trace:
     """Segment, vote, cluster and fit the pose of every class from point-wise predictions.
 
@@ -314,6 +322,9 @@ def poses_from_predictions(
             point-wise votes.
         point_features: ``(N, 6)`` RGB (0..1) and normal of every point, the object network's
             input; required with ``object_net``.
+        object_refiner: with ``object_net``, a network that refines its keypoints
+            ``cfg.object_refine_steps`` times (``mv6d.model.object_keypoints.refine_keypoints``);
+            None: no refinement.
 
     Returns:
         The :class:`Trace`; its ``timings_ms`` has every key of ``TIMING_KEYS`` but ``"network"``.
@@ -336,6 +347,11 @@ def poses_from_predictions(
         feats = _as_tensor(point_features, "point_features", (n, 6)) if point_features is not None else None
         if feats is None:
             raise ValueError("point_features (N, 6) are required with object_net")
+    if object_refiner is not None and (object_net is None or not isinstance(object_refiner, ObjectKeypointNet)):
+        raise ValueError(
+            f"object_refiner must be an ObjectKeypointNet beside an object_net, got {type(object_refiner).__name__}"
+            + ("" if object_net is not None else " without an object_net")
+        )
     T_wr = None if T_world_ref is None else validate_transform(T_world_ref, "T_world_ref")
     if T_wr is not None and T_wr.shape != (4, 4):
         raise ValueError(f"T_world_ref must have shape (4, 4), got {T_wr.shape}")
@@ -413,7 +429,7 @@ def poses_from_predictions(
         # as its votes (all inliers), so the trace keeps the point-wise layout.
         regressed = _object_net_keypoints(
             object_net, pts_v, feats.to(dtype), refined_idx, centres, clustered, cfg.object_net_passes,
-            cfg.object_net_draws,
+            cfg.object_net_draws, object_refiner, keypoints_obj, cfg.object_refine_steps,
         )
         refined_kp_votes = {}
         for obj_id in voted:
@@ -487,6 +503,9 @@ def _object_net_keypoints(
     obj_ids: list[int],
     passes: int = 1,
     draws: int = 1,
+    refiner: ObjectKeypointNet | None = None,
+    model_keypoints: Mapping[int, np.ndarray] | None = None,
+    refine_steps: int = 0,
 ) -> dict[int, torch.Tensor]:
     """``obj_id -> (9, 3)`` keypoints (8, then the centre) the object network regresses from each
     object's refined points, in the frame of ``points``; all objects and draws in one batch.
@@ -494,7 +513,8 @@ def _object_net_keypoints(
     Each crop is drawn as in training: ``num_points`` of the refined points, where there are
     more evenly spaced in point order (the first draw) or a random subset (further draws, fixed
     seed), all of them cycled where there are fewer (the max pool is unchanged by repeated
-    points). The keypoints of an object's ``draws`` crops are averaged.
+    points). The keypoints of an object's ``draws`` crops are averaged. A ``refiner`` then
+    refines them ``refine_steps`` times on the same crops, recentred on the current centre.
     """
     if not obj_ids:
         return {}
@@ -519,8 +539,10 @@ def _object_net_keypoints(
     centre_t = torch.stack([torch.as_tensor(centres[o], dtype=points.dtype, device=points.device) for o in obj_ids])
     param = next(net.parameters())
     classes = torch.tensor(cls, dtype=torch.int64, device=param.device)
-    was = net.training
-    net.eval()
+    nets = [net] if refiner is None else [net, refiner]
+    was = [m.training for m in nets]
+    for m in nets:
+        m.eval()
     try:
         for _ in range(passes):
             crop_centres = centre_t.repeat_interleave(draws, dim=0)
@@ -529,8 +551,17 @@ def _object_net_keypoints(
             per_draw = ObjectKeypointNet.keypoints_from_votes(xyz, offsets) + crop_centres[:, None, :]
             keypoints = per_draw.reshape(len(obj_ids), draws, -1, 3).mean(dim=1)
             centre_t = keypoints[:, -1]
+        if refiner is not None and refine_steps:
+            model_kp = torch.stack(
+                [torch.tensor(np.array(model_keypoints[o]), dtype=points.dtype) for o in obj_ids]
+            ).repeat_interleave(draws, dim=0)
+            for _ in range(refine_steps):
+                current = keypoints.repeat_interleave(draws, dim=0)
+                per_draw = refine_keypoints(refiner, pts_t, feats_t, classes, current, model_kp)
+                keypoints = per_draw.reshape(len(obj_ids), draws, -1, 3).mean(dim=1)
     finally:
-        net.train(was)
+        for m, w in zip(nets, was):
+            m.train(w)
     return {o: keypoints[i] for i, o in enumerate(obj_ids)}
 
 
@@ -605,6 +636,7 @@ def run_inference(
         T_world_ref=T_world_ref,
         view_index=batch.view_index[0],
         object_net=getattr(model, "object_net", None),
+        object_refiner=getattr(model, "object_refiner", None),
         point_features=torch.cat([batch.rgb_points[0], batch.normals[0]], dim=-1),
     )
     trace.timings_ms = {"network": network_ms, **trace.timings_ms}

@@ -387,7 +387,7 @@ def test_train_objects_extends_its_crop_cache_and_warm_starts(tmp_path):
     assert set(grown.scene_ids.tolist()) == {0, 1}
     kept = grown.subset(np.flatnonzero(grown.scene_ids == 0))  # scene 0 was not rebuilt
     np.testing.assert_array_equal(kept.points, first.points)
-    with pytest.raises(SystemExit, match="--warm-start needs an object network"):
+    with pytest.raises(SystemExit, match="--warm-start needs an object_net"):
         train_objects(checkpoint=base, warm_start=True, **kw)
     trained = out / "checkpoint.pt"
     shutil.copy(trained, tmp_path / "trained.pt")

@@ -1,4 +1,5 @@
-"""``mv6d train-objects``: train the object keypoint network of a trained point-wise checkpoint."""
+"""``mv6d train-objects``: train the object keypoint network (or its refiner) of a trained
+point-wise checkpoint."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ def train_objects(
     threads: int | None = None,
     seed: int = 0,
     warm_start: bool = False,
+    refiner: bool = False,
     progress: bool = True,
 ) -> int:
     """Train an object keypoint network (``mv6d.model.object_keypoints``) on ground-truth crops
@@ -44,8 +46,10 @@ def train_objects(
         models: Object models folder; default: DATA/models, else the project's assets/models.
         threads: torch CPU threads; default: torch's choice.
         seed: Seed of the crop draws and the initial weights.
-        warm_start: Start from CHECKPOINT's object network (its config and weights) instead of
-            new weights, e.g. to go on training it on more scenes.
+        warm_start: Start from CHECKPOINT's network (its config and weights) instead of new
+            weights, e.g. to go on training it on more scenes.
+        refiner: Train the refiner network (``MV6DNet.object_refiner``) behind CHECKPOINT's
+            object network instead of the object network itself.
         progress: Show progress bars.
     """
     import json
@@ -63,6 +67,7 @@ def train_objects(
         ObjectTrainConfig,
         build_crop_set,
         crop_dataset,
+        crop_rotations,
         evaluate_object_net,
         plot_object_training,
         train_object_net,
@@ -76,6 +81,8 @@ def train_objects(
             raise ValueError(f"{data} has no training scenes")
         if eval_every < 1 or test_scenes < 0 or (scenes is not None and scenes < 1):
             raise ValueError("--eval-every must be >= 1, --test-scenes >= 0 and --scenes >= 1")
+        if refiner and cfg.object_net is None:
+            raise ValueError(f"--refiner trains behind an object network, and {checkpoint} has none (train it first)")
     except (ValueError, FileNotFoundError, CheckpointError) as exc:
         raise SystemExit(f"mv6d train-objects: {exc}") from None
     if threads is not None:
@@ -105,37 +112,48 @@ def train_objects(
     print(f"{len(train_crops)} training crops from {len(train_ids)} scenes"
           + (f", {len(test_crops)} test crops" if test_crops is not None else ""))
 
+    part = "object_refiner" if refiner else "object_net"
     if warm_start:
-        if cfg.object_net is None:
-            raise SystemExit(f"mv6d train-objects: --warm-start needs an object network in {checkpoint}, it has none")
-        net_cfg = cfg.object_net
+        if getattr(cfg, part) is None:
+            raise SystemExit(f"mv6d train-objects: --warm-start needs an {part} in {checkpoint}, it has none")
+        net_cfg = getattr(cfg, part)
         net = ObjectKeypointNet(net_cfg)
-        net.load_state_dict(_object_net_state(checkpoint))
+        net.load_state_dict(_part_state(checkpoint, part))
     else:
         net_cfg = ObjectNetConfig(num_classes=cfg.num_classes - 1, num_keypoints=cfg.num_keypoints)
         net = ObjectKeypointNet(net_cfg)
+    coarse = None
+    if refiner:
+        coarse = ObjectKeypointNet(cfg.object_net)
+        coarse.load_state_dict(_part_state(checkpoint, "object_net"))
     log_path = out / "metrics.jsonl"
     log_path.write_text("")
 
     def on_epoch(epoch: int, net: ObjectKeypointNet, row: dict) -> None:
         if test_crops is not None and (epoch % eval_every == 0 or epoch == epochs):
-            row.update({f"test_{k}": v for k, v in evaluate_object_net(net, test_crops, keypoints).items()})
+            scores = (
+                evaluate_object_net(coarse, test_crops, keypoints, refiner=net)
+                if coarse is not None
+                else evaluate_object_net(net, test_crops, keypoints)
+            )
+            row.update({f"test_{k}": v for k, v in scores.items()})
         with log_path.open("a") as f:
             f.write(json.dumps(row) + "\n")
         print(json.dumps({k: round(v, 3) for k, v in row.items()}), flush=True)
         info = {"epoch": epoch, "of_epochs": epochs, "source": str(checkpoint), "data": str(data),
                 "train_scenes": len(train_ids), "train_crops": len(train_crops), **row}  # fmt: skip
-        attach_object_net(checkpoint, out / "checkpoint.pt", net, net_cfg, info)
+        attach_object_net(checkpoint, out / "checkpoint.pt", net, net_cfg, info, part=part)
 
-    rows = train_object_net(net, train_crops, train_cfg, on_epoch=on_epoch, progress=progress)
+    rotations = crop_rotations(train_crops, keypoints) if refiner else None
+    rows = train_object_net(net, train_crops, train_cfg, on_epoch=on_epoch, progress=progress, rotations=rotations)
     print(f"curves: {plot_object_training(rows, out / 'training.png')}")
     print(f"checkpoint: {out / 'checkpoint.pt'}")
     return 0
 
 
-def _object_net_state(checkpoint: Path) -> dict:
-    """The ``object_net.*`` weights of a checkpoint, prefix removed."""
+def _part_state(checkpoint: Path, part: str) -> dict:
+    """The ``PART.*`` weights of a checkpoint (an object network), prefix removed."""
     from mv6d.train.checkpoint import load_checkpoint
 
     model = load_checkpoint(checkpoint)["model"]
-    return {k.removeprefix("object_net."): v for k, v in model.items() if k.startswith("object_net.")}
+    return {k.removeprefix(f"{part}."): v for k, v in model.items() if k.startswith(f"{part}.")}

@@ -23,6 +23,7 @@ from typing import Any, Literal
 __all__ = [
     "SetAbstractionConfig",
     "ObjectNetConfig",
+    "ADD_ON_FIELDS",
     "ModelConfig",
     "MODEL_PRESETS",
     "model_config",
@@ -100,6 +101,11 @@ class ObjectNetConfig:
             value = getattr(self, name)
             if not value or not all(isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in value):
                 raise ValueError(f"ObjectNetConfig.{name} must be a non-empty tuple of ints >= 1, got {value!r}")
+
+
+ADD_ON_FIELDS: tuple[str, ...] = ("object_net", "object_refiner")
+"""Fields of :class:`ModelConfig` (and weight prefixes of :class:`MV6DNet`) of the object-level
+networks, trained apart from the point-wise network (``mv6d train-objects``)."""
 
 
 @dataclass(frozen=True)
@@ -180,6 +186,10 @@ class ModelConfig:
     object_net: ObjectNetConfig | None = None
     """When set, the network carries an object keypoint network that replaces the point-wise
     keypoint votes at inference (trained apart by ``mv6d train-objects``); None in both presets."""
+    object_refiner: ObjectNetConfig | None = None
+    """When set (with ``object_net``), a second object network refines each object's keypoints:
+    it reads the crop in the frame of the pose fitted to the current keypoints and regresses them
+    there (``mv6d train-objects --refiner``); None in both presets."""
 
     def __post_init__(self) -> None:
         for name in (
@@ -228,8 +238,12 @@ class ModelConfig:
                 raise ValueError(f"ModelConfig.{name} must be a non-empty tuple of ints >= 1, got {value!r}")
         if len(self.resnet_widths) != 4:
             raise ValueError(f"ModelConfig.resnet_widths must have 4 entries, got {self.resnet_widths!r}")
-        if self.object_net is not None and not isinstance(self.object_net, ObjectNetConfig):
-            raise ValueError(f"ModelConfig.object_net must be an ObjectNetConfig or None, got {self.object_net!r}")
+        for name in ADD_ON_FIELDS:
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, ObjectNetConfig):
+                raise ValueError(f"ModelConfig.{name} must be an ObjectNetConfig or None, got {value!r}")
+        if self.object_refiner is not None and self.object_net is None:
+            raise ValueError("ModelConfig.object_refiner needs an object_net to refine")
         if len(self.psp_dropout) != 2 or not all(0 <= p < 1 for p in self.psp_dropout):
             raise ValueError(
                 f"ModelConfig.psp_dropout must be two probabilities in [0, 1), got {self.psp_dropout!r}"
@@ -274,14 +288,15 @@ def model_config_from_dict(values: Mapping[str, Any]) -> ModelConfig:
         raise ValueError(
             f"model config dict has unknown keys {unknown}; expected a subset of {sorted(names)}"
         )
-    kwargs = {k: _as_tuple(v) for k, v in values.items() if k not in ("sa_levels", "object_net")}
-    object_net = values.get("object_net")
-    if isinstance(object_net, Mapping):
-        known = {f.name for f in dataclasses.fields(ObjectNetConfig)}
-        if set(object_net) - known:
-            raise ValueError(f"object_net has unknown keys {sorted(set(object_net) - known)}; known: {sorted(known)}")
-        object_net = ObjectNetConfig(**{k: _as_tuple(v) for k, v in object_net.items()})
-    kwargs["object_net"] = object_net
+    kwargs = {k: _as_tuple(v) for k, v in values.items() if k not in ("sa_levels", *ADD_ON_FIELDS)}
+    for name in ADD_ON_FIELDS:
+        part = values.get(name)
+        if isinstance(part, Mapping):
+            known = {f.name for f in dataclasses.fields(ObjectNetConfig)}
+            if set(part) - known:
+                raise ValueError(f"{name} has unknown keys {sorted(set(part) - known)}; known: {sorted(known)}")
+            part = ObjectNetConfig(**{k: _as_tuple(v) for k, v in part.items()})
+        kwargs[name] = part
     if "sa_levels" in values:
         levels = []
         for i, level in enumerate(values["sa_levels"]):

@@ -135,6 +135,7 @@ class MV6DNet(nn.Module):
         self.heads = MV6DHeads(self.fusion.out_channels, cfg.head_widths, cfg.num_classes, cfg.num_keypoints)
         # Run by mv6d.inference on each found object, not by forward (it needs the voted centres).
         self.object_net = None if cfg.object_net is None else ObjectKeypointNet(cfg.object_net)
+        self.object_refiner = None if cfg.object_refiner is None else ObjectKeypointNet(cfg.object_refiner)
 
     def image_features(self, images: torch.Tensor) -> torch.Tensor:
         """Per-pixel RGB features of every view.

@@ -27,8 +27,9 @@ from torch import nn
 from mv6d.model.config import ObjectNetConfig
 from mv6d.model.heads import PointwiseHead
 from mv6d.model.pointnet2 import SharedMLP
+from mv6d.pose.fit import fit_rigid_transform
 
-__all__ = ["CROP_FEATURE_CHANNELS", "ObjectKeypointNet", "crop_object"]
+__all__ = ["CROP_FEATURE_CHANNELS", "ObjectKeypointNet", "crop_object", "refine_keypoints", "to_pose_frame"]
 
 XYZ_SCALE = 10.0
 """Crop coordinates enter (and keypoints leave) the network in decimetres."""
@@ -121,3 +122,66 @@ def crop_object(
     xyz = (points[idx] - np.asarray(centre, dtype=np.float64)).astype(np.float32)
     features = np.concatenate([rgb[idx], normals[idx]], axis=1).astype(np.float32)
     return xyz, features
+
+
+def to_pose_frame(
+    xyz: torch.Tensor, features: torch.Tensor, R: torch.Tensor, centre: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Crops seen from a pose estimate: points and normals in the frame with origin ``centre`` and
+    axes ``R`` (the estimated object frame), which the refiner network reads.
+
+    Args:
+        xyz: ``(B, P, 3)`` crop points.
+        features: ``(B, P, 6)`` RGB and normal per point.
+        R: ``(B, 3, 3)`` estimated object rotations in the frame of ``xyz``.
+        centre: ``(B, 3)`` estimated object centres in the frame of ``xyz``.
+
+    Returns:
+        ``xyz' = R^T (xyz - centre)`` ``(B, P, 3)`` and the features with ``R^T normal``.
+    """
+    R = R.to(xyz.dtype)
+    local = (xyz - centre[:, None, :].to(xyz.dtype)) @ R
+    return local, torch.cat([features[..., :3], features[..., 3:] @ R.to(features.dtype)], dim=-1)
+
+
+def refine_keypoints(
+    refiner: ObjectKeypointNet,
+    xyz: torch.Tensor,
+    features: torch.Tensor,
+    class_index: torch.Tensor,
+    keypoints: torch.Tensor,
+    model_keypoints: torch.Tensor,
+) -> torch.Tensor:
+    """One refinement step: the pose fitted to ``keypoints`` sets the frame of each crop
+    (:func:`to_pose_frame`), the refiner regresses the keypoints in that frame, and they are
+    mapped back. Crops whose keypoints are degenerate (no rotation fits) keep theirs.
+
+    Args:
+        refiner: an object network trained on crops in the frame of perturbed true poses.
+        xyz: ``(B, P, 3)`` crop points, any frame.
+        features: ``(B, P, 6)`` RGB and normals.
+        class_index: ``(B,)`` classes.
+        keypoints: ``(B, K + 1, 3)`` current keypoint estimates (centre last), frame of ``xyz``.
+        model_keypoints: ``(B, K + 1, 3)`` the classes' keypoints in their object frames.
+
+    Returns:
+        ``(B, K + 1, 3)`` refined keypoints in the frame of ``xyz``.
+    """
+    B = len(xyz)
+    R = np.tile(np.eye(3), (B, 1, 1))
+    fitted = np.ones(B, dtype=bool)
+    kp_np = keypoints.detach().cpu().double().numpy()
+    model_np = model_keypoints.detach().cpu().double().numpy()
+    for b in range(B):
+        try:
+            R[b], _ = fit_rigid_transform(model_np[b], kp_np[b])
+        except ValueError:
+            fitted[b] = False
+    R_t = torch.as_tensor(R, dtype=xyz.dtype, device=xyz.device)
+    centre = keypoints[:, -1]
+    local, local_feats = to_pose_frame(xyz, features, R_t, centre)
+    param = next(refiner.parameters())
+    votes = refiner(local.to(param), local_feats.to(param), class_index.to(param.device)).to(xyz.dtype)
+    refined = ObjectKeypointNet.keypoints_from_votes(local, votes) @ R_t.transpose(1, 2) + centre[:, None, :]
+    keep = torch.as_tensor(fitted, device=xyz.device)[:, None, None]
+    return torch.where(keep, refined, keypoints)

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from mv6d.model.config import ModelConfig, ObjectNetConfig, model_config_from_dict
+from mv6d.model.config import ADD_ON_FIELDS, ModelConfig, ObjectNetConfig, model_config_from_dict
 from mv6d.model.network import MV6DNet
 
 __all__ = [
@@ -210,9 +210,14 @@ def _write_atomically(path: Path, payload: Mapping[str, Any]) -> Path:
 
 
 def attach_object_net(
-    base: Path | str, out: Path | str, object_net: nn.Module, object_cfg: ObjectNetConfig, info: Mapping[str, Any]
+    base: Path | str,
+    out: Path | str,
+    object_net: nn.Module,
+    object_cfg: ObjectNetConfig,
+    info: Mapping[str, Any],
+    part: str = "object_net",
 ) -> Path:
-    """Write ``out``: the checkpoint ``base`` with ``object_net`` added (or replaced), atomically.
+    """Write ``out``: the checkpoint ``base`` with an object network added (or replaced), atomically.
 
     Everything else of ``base`` is kept as it is: the point-wise weights, the optimiser and
     scheduler states (so its point-wise training still resumes), step, epoch and train config.
@@ -221,16 +226,19 @@ def attach_object_net(
         base: a checkpoint of :func:`save_checkpoint`.
         out: the file to write (may be ``base`` itself).
         object_net: the trained ``ObjectKeypointNet``.
-        object_cfg: its config (stored as ``model_config["object_net"]``).
-        info: plain values stored as ``extra["object_net"]`` (how it was trained).
+        object_cfg: its config (stored as ``model_config[part]``).
+        info: plain values stored as ``extra[part]`` (how it was trained).
+        part: which object network: ``"object_net"`` or ``"object_refiner"`` (ADD_ON_FIELDS).
     """
+    if part not in ADD_ON_FIELDS:
+        raise ValueError(f"part must be one of {ADD_ON_FIELDS}, got {part!r}")
     data = load_checkpoint(base)
-    model = {k: v for k, v in data["model"].items() if not k.startswith("object_net.")}
-    model.update({f"object_net.{k}": v for k, v in object_net.state_dict().items()})
+    model = {k: v for k, v in data["model"].items() if not k.startswith(f"{part}.")}
+    model.update({f"{part}.{k}": v for k, v in object_net.state_dict().items()})
     payload = dict(data)
     payload["model"] = model
-    payload["model_config"] = {**data["model_config"], "object_net": dataclasses.asdict(object_cfg)}
-    payload["extra"] = {**(data.get("extra") or {}), "object_net": to_plain(dict(info))}
+    payload["model_config"] = {**data["model_config"], part: dataclasses.asdict(object_cfg)}
+    payload["extra"] = {**(data.get("extra") or {}), part: to_plain(dict(info))}
     model_config_from_dict(payload["model_config"])  # the stored config must rebuild
     return _write_atomically(Path(out), payload)
 
@@ -296,10 +304,11 @@ def restore_training_state(
     """
     net = unwrap_model(model)
     state = data["model"]
-    if getattr(net, "object_net", None) is None:
-        # A point-wise run resumed from a checkpoint that carries an object keypoint network
-        # (mv6d train-objects): the point-wise training does not touch or keep it.
-        state = {k: v for k, v in state.items() if not k.startswith("object_net.")}
+    for part in ADD_ON_FIELDS:
+        if getattr(net, part, None) is None:
+            # A point-wise run resumed from a checkpoint that carries an object network
+            # (mv6d train-objects): the point-wise training does not touch or keep it.
+            state = {k: v for k, v in state.items() if not k.startswith(f"{part}.")}
     net.load_state_dict(state)
     if optimizer is not None:
         if data["optimizer"] is None:
@@ -328,7 +337,7 @@ def load_model(
     Args:
         path: a checkpoint of :func:`save_checkpoint`.
         expected_cfg: when given, the stored config must equal it in every field but
-            ``object_net``: the object keypoint network is an add-on of a trained point-wise
+            the object networks (``ADD_ON_FIELDS``): they are add-ons of a trained point-wise
             network (``mv6d train-objects``), so a ``cpu`` checkpoint with one is still a ``cpu``
             network; the returned model carries it when the stored config has it.
         map_location: device of the returned network.
@@ -351,7 +360,7 @@ def load_model(
     if expected_cfg is not None:
         if not isinstance(expected_cfg, ModelConfig):
             raise ValueError(f"expected_cfg must be a ModelConfig or None, got {type(expected_cfg).__name__}")
-        differing = [n for n in config_differences(cfg, expected_cfg) if n != "object_net"]
+        differing = [n for n in config_differences(cfg, expected_cfg) if n not in ADD_ON_FIELDS]
         if differing:
             detail = "; ".join(
                 f"{n}: stored {getattr(cfg, n)!r}, expected {getattr(expected_cfg, n)!r}" for n in differing

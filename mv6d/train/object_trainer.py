@@ -10,6 +10,11 @@ crop's points, its 9 keypoints and the 3 coordinates (the point-wise loss of PVN
 object). Evaluation on held-out crops: each keypoint is the mean of its votes, the pose is the
 least-squares fit of the model keypoints to them, and the report gives the median rotation error,
 the share under 15 degrees and the median centre error.
+
+The refiner (``MV6DNet.object_refiner``) trains on the same crops seen from a pose estimate
+(``to_pose_frame``): the true rotation turned by a random rotation of ``refine_sigma_deg`` and
+the true centre moved by ``refine_centre_sigma_m``, i.e. the errors the object network leaves.
+It is evaluated behind the object network, as inference runs it.
 """
 
 from __future__ import annotations
@@ -28,12 +33,15 @@ from mv6d.data.augment import AugmentConfig
 from mv6d.data.dataset import CLASS_OBJ_IDS, LoaderConfig, MultiViewDataset
 from mv6d.data.format import load_scene_camera, scene_dir
 from mv6d.data.models import ObjectModel
-from mv6d.model.object_keypoints import ObjectKeypointNet, ObjectNetConfig
+from mv6d.model.object_keypoints import ObjectKeypointNet, ObjectNetConfig, refine_keypoints, to_pose_frame
 from mv6d.geometry.se3 import rotation_angle_rad
 from mv6d.pose.fit import fit_rigid_transform
 from mv6d.train.object_crops import CropJitter, ObjectCropSet, batch_of_crops, crops_of_sample
 
-__all__ = ["ObjectTrainConfig", "build_crop_set", "crop_dataset", "crop_view_lists", "evaluate_object_net", "plot_object_training", "train_object_net"]
+__all__ = [
+    "ObjectTrainConfig", "build_crop_set", "crop_dataset", "crop_rotations", "crop_view_lists",
+    "evaluate_object_net", "plot_object_training", "train_object_net",
+]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -46,6 +54,12 @@ class ObjectTrainConfig:
     """Adam's rate at the start; cosine decay to 1% of it over all epochs."""
     weight_decay: float = 0.0
     seed: int = 0
+    refine_sigma_deg: float = 20.0
+    """Refiner training: the estimate's rotation error is about a random axis, by an angle
+    ``|N(0, sigma)|`` (at most 90 degrees); the object network leaves a median 17 degrees."""
+    refine_centre_sigma_m: float = 0.006
+    """Refiner training: standard deviation of each coordinate of the estimate's centre error
+    (the object network leaves a median 6 mm in 3D)."""
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_size"):
@@ -54,6 +68,36 @@ class ObjectTrainConfig:
                 raise ValueError(f"ObjectTrainConfig.{name} must be an int >= 1, got {value!r}")
         if not (self.lr > 0 and self.weight_decay >= 0):
             raise ValueError(f"ObjectTrainConfig needs lr > 0 and weight_decay >= 0, got {self.lr}, {self.weight_decay}")
+        if not (self.refine_sigma_deg >= 0 and self.refine_centre_sigma_m >= 0):
+            raise ValueError(
+                "ObjectTrainConfig needs refine_sigma_deg >= 0 and refine_centre_sigma_m >= 0, got "
+                f"{self.refine_sigma_deg}, {self.refine_centre_sigma_m}"
+            )
+
+
+def crop_rotations(crops: ObjectCropSet, model_keypoints: Mapping[int, np.ndarray]) -> np.ndarray:
+    """``(M, 3, 3)`` true rotation of every crop: the fit of its class's model keypoints to its
+    ground-truth keypoints (exact, as those are the transformed model keypoints)."""
+    return np.stack(
+        [
+            fit_rigid_transform(model_keypoints[CLASS_OBJ_IDS[int(c)]], kp.astype(np.float64))[0]
+            for c, kp in zip(crops.class_index, crops.keypoints)
+        ]
+    ).reshape(-1, 3, 3)
+
+
+def _estimate_like(
+    rotations: np.ndarray, centres: np.ndarray, cfg: ObjectTrainConfig, rng: np.random.Generator
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Rotations ``(B, 3, 3)`` and centres ``(B, 3)`` perturbed like the object network's estimates."""
+    from scipy.spatial.transform import Rotation
+
+    axis = rng.normal(size=(len(rotations), 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    angle = np.minimum(np.abs(rng.normal(0.0, math.radians(cfg.refine_sigma_deg), len(rotations))), math.pi / 2)
+    R = rotations @ Rotation.from_rotvec(axis * angle[:, None]).as_matrix()
+    c = centres + rng.normal(0.0, cfg.refine_centre_sigma_m, centres.shape)
+    return torch.as_tensor(R, dtype=torch.float32), torch.as_tensor(c, dtype=torch.float32)
 
 
 def crop_view_lists(num_cameras: int) -> list[tuple[int, ...]]:
@@ -91,43 +135,65 @@ def evaluate_object_net(
     jitter: CropJitter | None = CropJitter(),
     seed: int = 1,
     batch_size: int = 128,
+    refiner: ObjectKeypointNet | None = None,
+    refine_steps: int = 2,
 ) -> dict[str, float]:
-    """Vote L1 and the fitted poses' errors on ``crops`` (drawn once with ``jitter`` and ``seed``).
+    """Keypoint L1 and the fitted poses' errors on ``crops`` (drawn once with ``jitter`` and
+    ``seed``), after ``net`` and, where given, ``refine_steps`` steps of ``refiner``.
 
     Returns:
-        ``{"l1_mm", "rot_median_deg", "rot_under_15", "centre_median_mm", "count"}``.
+        ``{"l1_mm", "rot_median_deg", "rot_under_15", "centre_median_mm", "count"}``; with a
+        refiner also ``"coarse_rot_median_deg"`` (the object network's alone).
     """
-    was = net.training
-    net.eval()
+    nets = [net] if refiner is None else [net, refiner]
+    was = [m.training for m in nets]
+    for m in nets:
+        m.eval()
     rng = np.random.default_rng(seed)
     P = net.cfg.num_points
-    l1, rot, centre = [], [], []
-    for lo in range(0, len(crops), batch_size):
-        ids = list(range(lo, min(lo + batch_size, len(crops))))
-        xyz, feats, cls, targets = batch_of_crops(crops, ids, P, rng, jitter)
-        votes = net(xyz, feats, cls)
-        l1.append((votes - targets).abs().mean(dim=(1, 2, 3)).numpy())
-        kp = ObjectKeypointNet.keypoints_from_votes(xyz, votes).double().numpy()
-        true = (xyz[:, :, None, :] + targets)[:, 0].double().numpy()  # the same for every point
+    l1, rot, coarse_rot, centre = [], [], [], []
+
+    def rotation_errors(kp: np.ndarray, true: np.ndarray, ids: list[int]) -> list[float]:
+        out = []
         for b, m in enumerate(ids):
             obj_kp = model_keypoints[CLASS_OBJ_IDS[int(crops.class_index[m])]]
             R_true, _ = fit_rigid_transform(obj_kp, true[b])
             try:
                 R_est, _ = fit_rigid_transform(obj_kp, kp[b])
             except ValueError:  # collapsed keypoints: as wrong as a rotation gets
-                rot.append(180.0)
+                out.append(180.0)
             else:
-                rot.append(math.degrees(float(rotation_angle_rad(R_est, R_true))))
-            centre.append(float(np.linalg.norm(kp[b, -1] - true[b, -1])))
-    net.train(was)
+                out.append(math.degrees(float(rotation_angle_rad(R_est, R_true))))
+        return out
+
+    for lo in range(0, len(crops), batch_size):
+        ids = list(range(lo, min(lo + batch_size, len(crops))))
+        xyz, feats, cls, targets = batch_of_crops(crops, ids, P, rng, jitter)
+        kp = ObjectKeypointNet.keypoints_from_votes(xyz, net(xyz, feats, cls))
+        true = (xyz[:, :, None, :] + targets)[:, 0]  # the same for every point
+        if refiner is not None:
+            coarse_rot += rotation_errors(kp.double().numpy(), true.double().numpy(), ids)
+            model_kp = torch.stack(
+                [torch.tensor(np.array(model_keypoints[CLASS_OBJ_IDS[int(crops.class_index[m])]]), dtype=xyz.dtype) for m in ids]
+            )
+            for _ in range(refine_steps):
+                kp = refine_keypoints(refiner, xyz, feats, cls, kp, model_kp)
+        l1.append((kp - true).abs().mean(dim=(1, 2)).numpy())
+        rot += rotation_errors(kp.double().numpy(), true.double().numpy(), ids)
+        centre += np.linalg.norm((kp[:, -1] - true[:, -1]).double().numpy(), axis=1).tolist()
+    for m, w in zip(nets, was):
+        m.train(w)
     rot_a = np.asarray(rot)
-    return {
+    result = {
         "l1_mm": float(np.concatenate(l1).mean() * 1e3),
         "rot_median_deg": float(np.median(rot_a)),
         "rot_under_15": float((rot_a < 15).mean()),
         "centre_median_mm": float(np.median(centre) * 1e3),
         "count": float(len(crops)),
     }
+    if refiner is not None:
+        result["coarse_rot_median_deg"] = float(np.median(coarse_rot))
+    return result
 
 
 def train_object_net(
@@ -137,8 +203,12 @@ def train_object_net(
     jitter: CropJitter = CropJitter(),
     on_epoch=None,
     progress: bool = True,
+    rotations: np.ndarray | None = None,
 ) -> list[dict[str, float]]:
     """Train ``net`` in place; ``on_epoch(epoch, net, log_row)`` is called after every epoch.
+
+    With ``rotations`` (``(M, 3, 3)``, :func:`crop_rotations` of ``train``) ``net`` is trained as
+    a refiner: each crop is seen from a perturbed true pose (module docstring).
 
     Returns:
         One row per epoch: ``{"epoch", "loss_mm", "lr", "seconds"}``.
@@ -162,6 +232,11 @@ def train_object_net(
             if len(ids) < 2:  # batch norm needs two crops
                 continue
             xyz, feats, cls, targets = batch_of_crops(train, ids, P, rng, jitter)
+            if rotations is not None:
+                keypoints = targets[:, 0] + xyz[:, 0, None, :]  # (B, 9, 3) relative to the crop centre
+                R, c = _estimate_like(rotations[ids], keypoints[:, -1].numpy(), cfg, rng)
+                xyz, feats = to_pose_frame(xyz, feats, R, c)
+                targets = ((keypoints - c[:, None, :]) @ R)[:, None] - xyz[:, :, None, :]
             loss = (net(xyz, feats, cls) - targets).abs().mean()
             opt.zero_grad(set_to_none=True)
             loss.backward()

@@ -52,7 +52,7 @@ from mv6d.data.models import DEFAULT_MODELS_DIR, ObjectModel, load_object_models
 from mv6d.data.views import ViewCountBatchSampler, training_view_lists
 from mv6d.inference import InferenceConfig, run_inference, trace_to_results
 from mv6d.metrics import AccuracyReport, ObjectResult, summarize
-from mv6d.model.config import MODEL_PRESETS, ModelConfig, model_config, model_config_from_dict
+from mv6d.model.config import ADD_ON_FIELDS, MODEL_PRESETS, ModelConfig, model_config, model_config_from_dict
 from mv6d.model.network import MV6DNet
 from mv6d.train import distributed as dist_utils
 from mv6d.train.checkpoint import (
@@ -539,7 +539,7 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
         # Point-wise weights only: an object keypoint network (mv6d train-objects) is not
         # carried into a new point-wise training run.
         state = load_model(cfg.init_from, expected_cfg=model_cfg)[0].state_dict()
-        model.load_state_dict({k: v for k, v in state.items() if not k.startswith("object_net.")})
+        model.load_state_dict({k: v for k, v in state.items() if k.split(".", 1)[0] not in ADD_ON_FIELDS})
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.max_lr)
     scheduler = cyclic_lr_scheduler(optimizer, cfg.base_lr, cfg.max_lr, cfg.cycle_steps)
     scaler = torch.amp.GradScaler("cuda", enabled=device.type == "cuda" and cfg.amp == "fp16")
