@@ -305,6 +305,21 @@ def _object_net_text(checkpoint: Path) -> str:
         f"keypoints and the centre), trained apart by `mv6d train-objects` for {info.get('epoch')} epochs on "
         f"{int(info.get('train_crops', 0)):,} ground-truth object crops of {info.get('train_scenes')} MovingCam "
         "training scenes; the point-wise keypoint head is not used."
+        + _object_refiner_text(ckpt)
+    )
+
+
+def _object_refiner_text(ckpt: dict) -> str:
+    """The sentence on the checkpoint's object refiner, or "" when it has none."""
+    info = (ckpt.get("extra") or {}).get("object_refiner")
+    if not ckpt["model_config"].get("object_refiner") or not info:
+        return ""
+    return (
+        " A second network of the same shape, the refiner, then reads each crop in the frame of the pose "
+        "fitted to those keypoints and regresses them there (`InferenceConfig.object_refine_steps` times), "
+        f"trained by `mv6d train-objects --refiner` for {info.get('epoch')} epochs on the same kind of crops, "
+        f"{int(info.get('train_crops', 0)):,} of {info.get('train_scenes')} scenes, seen from true poses turned "
+        "by a random rotation of about 20 degrees."
     )
 
 

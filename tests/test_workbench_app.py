@@ -267,6 +267,26 @@ def test_slider_moves_coalesce_and_move_the_given_frustum(app):
     assert not app.last.perturbation.active and not app._nodes["/cameras/given/view1"].visible
 
 
+def test_refiner_slider_reruns_with_its_steps(app):
+    from mv6d.inference import InferenceConfig
+
+    default = InferenceConfig().object_refine_steps
+    assert not app.refine_steps.disabled  # the shipped checkpoint carries an object refiner
+    assert app.refine_steps.value == default and app.last.trace is not None
+    refined = {o: t.keypoints for o, t in app.last.trace.objects.items() if t.found}
+    runs = app.runs
+    app.refine_steps.value = 0
+    assert app.wait_idle(60)
+    assert app.runs == runs + 1
+    coarse = {o: t.keypoints for o, t in app.last.trace.objects.items() if t.found}
+    assert set(coarse) == set(refined)
+    assert all(not np.allclose(coarse[o], refined[o]) for o in refined)  # every found object was refined
+    app.refine_steps.value = default
+    assert app.wait_idle(60)
+    for o, kp in refined.items():  # deterministic: the same keypoints again
+        np.testing.assert_allclose(app.last.trace.objects[o].keypoints, kp)
+
+
 def test_display_controls_redraw_without_rerunning(app):
     runs = app.runs
     fused = app._nodes["/clouds/fused/points"]

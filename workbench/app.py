@@ -117,6 +117,8 @@ class Request:
     manual_poses: tuple[tuple[int, np.ndarray], ...] = field(default=(), compare=False)
     """``(camera, (4, 4) world pose)`` pairs that replace those cameras' unperturbed given poses
     (dragged with the gizmo); the perturbation noise applies on top."""
+    refine_steps: int | None = None
+    """Steps of the object refiner network; None: the pipeline's ``InferenceConfig``."""
 
 
 class Workbench:
@@ -340,6 +342,16 @@ class Workbench:
             handle.on_update(self.safe(self._on_control))
         self.reset_button.on_click(self.safe(lambda _: self.reset_perturbation()))
         self.drag_select.on_update(self.safe(lambda _: self._place_gizmo()))
+        with gui.add_folder("Object networks"):
+            has_refiner = getattr(self.pipeline.model, "object_refiner", None) is not None
+            self.refine_steps = gui.add_slider(
+                "refiner steps", 0, 4, 1, self.pipeline.inference_cfg.object_refine_steps if has_refiner else 0,
+                disabled=not has_refiner,
+                hint="Steps of the object refiner: each reads the crop in the frame of the current pose (0: off)",
+            )
+            if not has_refiner:
+                gui.add_markdown("*This checkpoint has no object refiner.*")
+        self.refine_steps.on_update(self.safe(self._on_control))
         with gui.add_folder("Display"):
             self.colour_mode = gui.add_dropdown("colour mode", COLOUR_MODES, initial_value="predicted class")
             self.object_select = gui.add_dropdown("object", (ALL_OBJECTS,), initial_value=ALL_OBJECTS)
@@ -399,8 +411,12 @@ class Workbench:
             views = self._initial_views or ()
         return Request(
             self._target_scene, views, self._perturbation(views), self._target_dataset, self._target_frame,
-            self._manual_poses(),
+            self._manual_poses(), self._refine_steps(),
         )  # fmt: skip
+
+    def _refine_steps(self) -> int | None:
+        """The refiner slider's steps; None where the model has no refiner."""
+        return None if self.refine_steps.disabled else int(self.refine_steps.value)
 
     def _manual_poses(self) -> tuple[tuple[int, np.ndarray], ...]:
         with self._manual_lock:
@@ -564,7 +580,10 @@ class Workbench:
 
     def _run_pipeline(self, request: Request) -> RunResult:
         """``pipeline.run`` with the dragged poses (call with the pipeline lock held)."""
-        return self.pipeline.run(request.view_list, request.perturbation, dict(request.manual_poses))
+        cfg = None
+        if request.refine_steps is not None:
+            cfg = dataclasses.replace(self.pipeline.inference_cfg, object_refine_steps=request.refine_steps)
+        return self.pipeline.run(request.view_list, request.perturbation, dict(request.manual_poses), cfg)
 
     def _manual_markdown(self, request: Request) -> str:
         """A metrics line per dragged camera: how far its given pose is from the unperturbed one."""
@@ -640,7 +659,10 @@ class Workbench:
                 self._show_scene(scene)
                 self._clear_manual()  # dragged poses belong to the scene they were dragged in
                 self._place_gizmo()
-            request = Request(scene.scene_id, views, self._perturbation(views), request.dataset, request.frame)
+            request = Request(
+                scene.scene_id, views, self._perturbation(views), request.dataset, request.frame,
+                refine_steps=request.refine_steps,
+            )  # fmt: skip
         result = self._run_pipeline(request)
         with self.lock:
             self.last = result

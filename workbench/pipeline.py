@@ -187,6 +187,7 @@ class ScenePipeline:
         view_list: Sequence[int],
         perturbation: Perturbation = Perturbation(),
         pose_overrides: Mapping[int, np.ndarray] | None = None,
+        inference_cfg: InferenceConfig | None = None,
     ) -> RunResult:
         """Estimate every pose of the current scene from ``view_list`` with perturbed given poses.
 
@@ -195,11 +196,15 @@ class ScenePipeline:
             perturbation: noise on the given poses of the chosen views.
             pose_overrides: ``camera -> (4, 4)`` world pose that replaces that camera's
                 unperturbed given pose (a camera dragged by hand); the noise applies on top.
+            inference_cfg: voting and fitting settings of this run; None: the pipeline's.
 
         Returns:
             The :class:`RunResult`.
         """
         scene = self._require_scene()
+        cfg = self.inference_cfg if inference_cfg is None else inference_cfg
+        if not isinstance(cfg, InferenceConfig):
+            raise ValueError(f"inference_cfg must be an InferenceConfig or None, got {type(cfg).__name__}")
         if not isinstance(perturbation, Perturbation):
             raise ValueError(f"perturbation must be a Perturbation, got {type(perturbation).__name__}")
         try:
@@ -234,7 +239,7 @@ class ScenePipeline:
 
         T_world_ref = np.array(scene.T_world_cam[views[0]], dtype=np.float64)
         trace = run_inference(
-            self.model, sample, self.info.keypoints, self.info.radius_m, self.inference_cfg,
+            self.model, sample, self.info.keypoints, self.info.radius_m, cfg,
             T_world_ref=T_world_ref, image_maps=maps,
         )  # fmt: skip
         timings.update({k: v for k, v in trace.timings_ms.items() if k != "total"})

@@ -33,6 +33,7 @@ def eval_checkpoint(
     threads: int | None = None,
     object_net_passes: int | None = None,
     object_net_draws: int | None = None,
+    object_refine_steps: int | None = None,
     progress: bool = True,
 ) -> int:
     """Evaluate a checkpoint with MV6D and the PVN3D / CosyPose baselines on the same scenes, and
@@ -62,6 +63,8 @@ def eval_checkpoint(
             ``InferenceConfig``'s.
         object_net_draws: Crops drawn per object and pass, their keypoints averaged; default:
             ``InferenceConfig``'s.
+        object_refine_steps: Steps of the object refiner (checkpoints that carry one; 0: off);
+            default: ``InferenceConfig``'s.
         progress: Show a progress bar over the scenes.
 
     Returns:
@@ -95,7 +98,11 @@ def eval_checkpoint(
         torch.set_num_threads(threads)
     try:
         ids = select_scene_ids(Path(data), split, scenes)
-        overrides = {"object_net_passes": object_net_passes, "object_net_draws": object_net_draws}
+        overrides = {
+            "object_net_passes": object_net_passes,
+            "object_net_draws": object_net_draws,
+            "object_refine_steps": object_refine_steps,
+        }
         inference_cfg = InferenceConfig(**{k: v for k, v in overrides.items() if v is not None})
     except ValueError as exc:
         raise SystemExit(f"mv6d eval: {exc}") from None

@@ -259,7 +259,8 @@ def train_object_net(
 
 def plot_object_training(rows: Sequence[Mapping[str, float]], path: Path) -> Path:
     """Write the per-epoch training loss and held-out vote error (mm, left) and the held-out
-    rotation error (median, degrees, and the share under 15 degrees, right) as a PNG."""
+    rotation error (median, degrees, and the share under 15 degrees, right) as a PNG; for a
+    refiner also the object network's own rotation error."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -273,11 +274,14 @@ def plot_object_training(rows: Sequence[Mapping[str, float]], path: Path) -> Pat
         te = [r["epoch"] for r in tested]
         left.plot(te, [r["test_l1_mm"] for r in tested], "o-", label="held-out crops")
         right.plot(te, [r["test_rot_median_deg"] for r in tested], "o-", color="C2", label="median rotation error")
+        if all("test_coarse_rot_median_deg" in r for r in tested):  # a refiner behind the object network
+            right.plot(te, [r["test_coarse_rot_median_deg"] for r in tested], "x:", color="C7", label="object network alone")
         twin = right.twinx()
         twin.plot(te, [100 * r["test_rot_under_15"] for r in tested], "s--", color="C3", label="< 15 deg")
         twin.set_ylabel("held-out crops under 15 deg (%)", color="C3")
         right.legend(loc="upper center", fontsize=8)
-    left.set(xlabel="epoch", ylabel="keypoint L1 (mm)", title="object keypoint network: keypoint error")
+    refiner = bool(tested) and "test_coarse_rot_median_deg" in tested[0]
+    left.set(xlabel="epoch", ylabel="keypoint L1 (mm)", title=f"object {'refiner' if refiner else 'keypoint network'}: keypoint error")
     right.set(xlabel="epoch", ylabel="median rotation error (deg)", title="held-out crops: fitted rotation")
     left.legend(fontsize=8)
     left.grid(alpha=0.3)
