@@ -98,10 +98,12 @@ class InferenceConfig:
     their keypoints averaged. The first draw is evenly spaced in point order, the others are
     random subsets from a fixed seed (deterministic); more draws see more of a large object's
     points than one crop of ``num_points``."""
-    object_refine_steps: int = 2
+    object_refine_steps: int = 4
     """With an object refiner network (``MV6DNet.object_refiner``): refinement steps after the
     object network's passes, each in the frame of the pose fitted to the previous keypoints;
-    0 turns the refiner off."""
+    0 turns the refiner off. On 20 fresh MovingCam test scenes (ids 1009..1199, in no table) with
+    3 views, 0 / 1 / 2 / 3 / 4 / 6 steps gave ADD(-S) AUC 72.0 / 77.9 / 79.2 / 79.7 / 80.0 / 80.3
+    and a median rotation error of 18.1 / 6.0 / 3.3 / 3.0 / 2.7 / 2.6 degrees."""
 
     def __post_init__(self) -> None:
         for name in ("bandwidth_m", "refine_radius_factor"):

@@ -404,7 +404,7 @@ def render(args: Args) -> Path:
         "them are used).\n",
         "- The datasets were written by `mv6d generate`: `--rig movingcam --scenes 0:1000 --out "
         "data/mv-ycb-movingcam` (the point-wise network trained on its 899 training scenes; Table III names the "
-        "test scenes it was run on, the object network's crops came from the training scenes of ids 0..499); "
+        "test scenes it was run on, the object network's crops came from the training scenes of ids 0..499, the refiner's from all 899); "
         "`--rig fixcam --out data/mv-ycb-fixcam` with only the test ids 9, 19, ..., 599 "
         "and 1009, 1019, ..., 1999 (a comma list for `--scenes`); `--rig fixcam --scenes 0:60 --out "
         "data/mustshow-fixcam` and `--rig wigglecam --scenes 0:60 --out data/mustshow-wigglecam`.\n",

@@ -19,10 +19,12 @@ def test_shipped_checkpoint_loads_and_runs():
     data = load_checkpoint(path)  # weights_only=True inside
     summary = json.loads((CHECKPOINTS / "mv6d_cpu_movingcam.eval.json").read_text())
     assert data["step"] == summary["step"]
-    # It carries its object keypoint network (mv6d train-objects), and the optimiser state of
-    # its point-wise training, so that training resumes.
+    # It carries its object keypoint network and refiner (mv6d train-objects), and the optimiser
+    # state of its point-wise training, so that training resumes.
     assert cfg.object_net is not None and model.object_net is not None
+    assert cfg.object_refiner is not None and model.object_refiner is not None
     assert data["optimizer"] is not None and data["extra"]["object_net"]["epoch"] >= 1
+    assert data["extra"]["object_refiner"]["epoch"] >= 1
     # A forward pass on a small random 2-view input gives finite outputs of the right shapes.
     g = torch.Generator().manual_seed(0)
     B, V, N, H, W = 1, 2, 256, 48, 64
