@@ -345,7 +345,7 @@ class Workbench:
         with gui.add_folder("Object networks"):
             has_refiner = getattr(self.pipeline.model, "object_refiner", None) is not None
             self.refine_steps = gui.add_slider(
-                "refiner steps", 0, 4, 1, self.pipeline.inference_cfg.object_refine_steps if has_refiner else 0,
+                "refiner steps", 0, 8, 1, self.pipeline.inference_cfg.object_refine_steps if has_refiner else 0,
                 disabled=not has_refiner,
                 hint="Steps of the object refiner: each reads the crop in the frame of the current pose (0: off)",
             )
