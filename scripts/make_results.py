@@ -40,7 +40,7 @@ class Experiment:
     """Run with ``--wigglecam-checkpoint`` where one is given (the paper trains a model per dataset)."""
 
 
-_WITH_UNKNOWN = "mv6d,pvn3d,cosypose,cosypose-unknown"
+_WITH_UNKNOWN = "mv6d,pvn3d,cosypose,cosypose-unknown,mv6d-unknown"
 EXPERIMENTS: tuple[Experiment, ...] = (
     Experiment("fixcam", "FixCam, held-out test scenes", "data/mv-ycb-fixcam", "test", "3", "true", _WITH_UNKNOWN),
     Experiment("wigglecam_nominal", "WiggleCam, nominal camera poses given", "data/mustshow-wigglecam", "all", "3", "nominal", _WITH_UNKNOWN, True),
@@ -179,9 +179,11 @@ def _paired_bootstrap_se(run_a: dict, run_b: dict, key: str = "add_or_adds_m", r
 def _side_by_side(doc: dict, paper: dict[str, tuple[float, ...]]) -> str:
     ours = [("pvn3d (ours, 1 view)", _run(doc, "pvn3d", 3)), ("cosypose (ours, known cams)", _run(doc, "cosypose", 3)),
             ("cosypose-unknown (ours, unknown cams)", _run(doc, "cosypose-unknown", 3)),
-            ("mv6d (ours, 3 views)", _run(doc, "mv6d", 3))]  # fmt: skip
+            ("mv6d (ours, 3 views)", _run(doc, "mv6d", 3)),
+            ("mv6d-unknown (ours, cams from objects)", _run(doc, "mv6d-unknown", 3))]  # fmt: skip
     cols = ["PVN3D (1 view)", "pvn3d (ours, 1 view)", "CosyPose (unknown cams)", "cosypose-unknown (ours, unknown cams)",
-            "CosyPose (known cams)", "cosypose (ours, known cams)", "MV6D (3 views)", "mv6d (ours, 3 views)"]  # fmt: skip
+            "CosyPose (known cams)", "cosypose (ours, known cams)", "MV6D (3 views)", "mv6d (ours, 3 views)",
+            "mv6d-unknown (ours, cams from objects)"]  # fmt: skip
     by_name = {name: run for name, run in ours if run is not None}
     cols = [c for c in cols if c in by_name or c in paper]
     lines = ["| ALL (pooled) | " + " | ".join(cols) + " |", "|:--|" + "--:|" * len(cols)]
@@ -233,7 +235,7 @@ def _drop_table(fix: dict, wig: dict) -> str:
         "| ALL, ADD(-S) AUC / ADD-S AUC | FixCam cameras | WiggleCam, nominal poses given | change (± s.e.) |",
         "|:--|--:|--:|--:|",
     ]
-    for m in ("mv6d", "cosypose", "cosypose-unknown", "pvn3d"):
+    for m in ("mv6d", "mv6d-unknown", "cosypose", "cosypose-unknown", "pvn3d"):
         a, b = _run(fix, m, 3), _run(wig, m, 3)
         if a is None or b is None:
             continue
@@ -392,6 +394,9 @@ def render(args: Args) -> Path:
         "refinement as cosypose. Unlike CosyPose, each view is related to the reference view directly (no "
         "scene-level bundle adjustment over all view pairs). The JSON documents hold, per scene, the "
         "estimated camera poses and their errors against the true ones (`scene_extra`).\n",
+        "- **mv6d-unknown** is not in the paper: mv6d fused with the camera poses cosypose-unknown estimates "
+        "from the single-view objects instead of the given ones (views it drops are left out), i.e. MV6D for "
+        "cameras whose poses are unknown or off.\n",
         "- The view list of V views is cameras 0..V-1 of every scene (camera 0 is the reference frame). "
         "Every method is scored on the same objects: those with at least one visible pixel in a listed "
         "view, so pvn3d fails the objects its single view does not see (as in the paper's comparison). A "
@@ -455,7 +460,8 @@ def render(args: Args) -> Path:
                    commands("fixcam_paired")]  # fmt: skip
         if "wigglecam_true" in docs:
             t = docs["wigglecam_true"]
-            true_runs = [r for r in (_run(t, m, 3) for m in ("mv6d", "cosypose", "cosypose-unknown", "pvn3d")) if r is not None]
+            true_runs = [r for r in (_run(t, m, 3) for m in ("mv6d", "mv6d-unknown", "cosypose", "cosypose-unknown", "pvn3d"))
+                         if r is not None]  # fmt: skip
             md += ["With the TRUE (wiggled) camera poses given instead (cosypose-unknown uses no given pose, so it "
                    "equals its run above):\n", summary_table(true_runs),
                    commands("wigglecam_true"), plots("wigglecam_true", "WiggleCam, true poses")]  # fmt: skip
@@ -586,6 +592,18 @@ def _discussion(docs: dict[str, dict]) -> str:
                 + (f"; against {' and '.join(close)} the difference is within two standard errors, so {len(w['scene_ids'])} scenes "
                    "do not tell them apart" if close else "")
                 + ".\n\n"
+            )
+        wu = _all(_run(w, "mv6d-unknown", 3), "adds_or_add_auc")
+        cu = _all(_run(w, "cosypose-unknown", 3), "adds_or_add_auc")
+        if wu is not None and cu is not None and all(o is not None for o in others):
+            parts.append(
+                "mv6d-unknown, this project's variant that fuses the views with the camera poses estimated from the "
+                f"objects (cosypose-unknown's) instead of the given ones, reaches {wu:.1f} there (mv6d with the true "
+                f"poses: {_fmt(_all(_run(docs['wigglecam_true'], 'mv6d', 3), 'adds_or_add_auc')) if 'wigglecam_true' in docs else 'not run'}), "
+                f"{'ahead of' if wu > max(*others, cu) else 'NOT ahead of'} pvn3d, cosypose and cosypose-unknown "
+                f"({cu:.1f}; mv6d-unknown - cosypose-unknown = {wu - cu:+.1f} ± "
+                f"{_paired_bootstrap_se(_run(w, 'cosypose-unknown', 3), _run(w, 'mv6d-unknown', 3)):.1f}). It is not the "
+                "paper's MV6D, which is given the nominal poses and was trained with them.\n\n"
             )
     if "movingcam" in docs:
         d = docs["movingcam"]

@@ -293,3 +293,24 @@ def test_bad_inputs_are_rejected():
         fuse_unknown_cameras([], MODEL_KP, {})
     with pytest.raises(ValueError, match="views\\[0\\] has classes \\[1, 2, 3, 4, 5, 6\\] without"):
         fuse_unknown_cameras([views[0]], MODEL_KP, {})
+
+
+def test_mv6d_unknown_fuses_with_the_estimated_cameras(data):  # noqa: F811 - the fixture
+    """``mv6d-unknown`` is mv6d fused with cosypose-unknown's camera estimates: on the exact oracle
+    it recovers the true poses although camera 1's given (nominal) pose is 2 cm off, and it
+    reports cosypose-unknown's camera poses."""
+    root, info = data
+    scene = fmt.load_scene(fmt.scene_dir(root, 9), scene_id=9)
+    cfg = LoaderConfig(points_per_view=None, camera_poses="nominal")
+    est = estimate_poses("mv6d-unknown", BiasedOracle(0.0), scene, (0, 1, 2), info, cfg, CFG)
+    unknown = estimate_poses("cosypose-unknown", BiasedOracle(0.0), scene, (0, 1, 2), info, cfg, CFG)
+    assert "UNKNOWN camera poses" in est.notes and est.extra == unknown.extra
+    assert est.timings_ms["total"] > est.timings_ms["single_view_and_cameras"] > 0
+    T_ref_world = np.linalg.inv(scene.T_world_cam[0])
+    found = 0
+    for k, obj_id in enumerate(scene.obj_ids):
+        T = est.T_ref_obj.get(int(obj_id))
+        if T is not None:
+            found += 1
+            np.testing.assert_allclose(T, T_ref_world @ scene.T_world_obj[k], atol=2e-4)
+    assert found >= 3

@@ -47,7 +47,7 @@ def eval_checkpoint(
         data: Dataset root (``mv6d generate``).
         split: Scenes of split.json: test, train or all (both).
         views: View counts, comma separated, e.g. 3 or 1,2,3,4 (Table III layout).
-        method: Methods, comma separated: mv6d, pvn3d, cosypose, cosypose-unknown (camera poses estimated from the objects).
+        method: Methods, comma separated: mv6d, pvn3d, cosypose, cosypose-unknown (camera poses estimated from the objects), mv6d-unknown (mv6d fused with those estimated poses).
         cameras: Camera poses given to every method: true, or the scenes' nominal ones (WiggleCam).
         scenes: Keep the split's scenes among these ids: "A:B" (B exclusive), "N" or a comma list.
         json: Write every number, pose and distance here (the eval JSON document).
@@ -117,7 +117,7 @@ def eval_checkpoint(
     single = f"single-view model: {Path(checkpoint).name} (step {step}, trained on view counts {trained})"
     doc = evaluate_scenes(
         model, Path(data), ids, methods, counts, info, loader_cfg, inference_cfg,
-        checkpoint=str(checkpoint), split=split, notes={"pvn3d": single, "cosypose": single, "cosypose-unknown": single}, progress=progress,
+        checkpoint=str(checkpoint), split=split, notes={"pvn3d": single, "cosypose": single, "cosypose-unknown": single, "mv6d-unknown": single}, progress=progress,
     )  # fmt: skip
     print(format_document(doc))
     if json is not None:

@@ -14,6 +14,10 @@
   (``mv6d.eval.cosypose.fuse_unknown_cameras``; the paper's "CosyPose, unknown camera poses"
   column), then fused as ``cosypose``. Its :attr:`MethodEstimate.extra` holds the estimated
   relative camera poses and their errors against the true ones (and the given ones' errors).
+- ``mv6d-unknown``: ``mv6d`` fused with the relative camera poses that ``cosypose-unknown``
+  estimates from the single-view object candidates, NOT the given ones (views it drops are left
+  out): MV6D where the camera poses are unknown or off (WiggleCam with nominal poses). Its
+  :attr:`MethodEstimate.extra` is ``cosypose-unknown``'s.
 
 Every estimate is in the reference frame: the TRUE camera frame of the first listed view, where
 the ground truth lives (``mv6d.data.dataset``). Single-view samples are built with the same
@@ -23,6 +27,7 @@ random streams whoever asks for them (``sample_seed_sequence(seed, 0, scene, (ca
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Sequence
@@ -49,7 +54,7 @@ from mv6d.train.trainer import ModelInfo
 
 __all__ = ["METHODS", "MethodEstimate", "SingleViewCache", "camera_pose_report", "estimate_poses", "given_camera_poses"]
 
-METHODS: tuple[str, ...] = ("mv6d", "pvn3d", "cosypose", "cosypose-unknown")
+METHODS: tuple[str, ...] = ("mv6d", "pvn3d", "cosypose", "cosypose-unknown", "mv6d-unknown")
 
 _NOTES = {
     "mv6d": "MV6D: the network on all {n} listed views, fused with the given camera poses",
@@ -62,6 +67,9 @@ _NOTES = {
     "(one hypothesis per shared class, scored by the classes it brings within the gate, then a joint "
     "robust keypoint fit; views with fewer than 2 agreeing objects dropped), then matched and "
     "refined as cosypose",
+    "mv6d-unknown": "MV6D with UNKNOWN camera poses: the network on the {n} listed views fused with the "
+    "relative camera poses cosypose-unknown estimates from the single-view object candidates (not the "
+    "given ones; views it drops are left out)",
 }
 
 
@@ -239,6 +247,22 @@ def estimate_poses(
         poses = {obj_id: o.T_ref_obj for obj_id, o in trace.objects.items()}
         scores = {obj_id: _score(trace, obj_id) for obj_id, o in trace.objects.items() if o.found}
         return MethodEstimate(poses, dict(trace.timings_ms), notes, scores)
+    if method == "mv6d-unknown":
+        unknown = estimate_poses(
+            "cosypose-unknown", model, scene, views, info, loader_cfg, inference_cfg, cache, fusion_cfg, camera_cfg
+        )
+        estimated, kept = _scene_with_estimated_cameras(scene, views, unknown.extra["camera_poses"])
+        # The estimated poses replace the given ones: fuse with them exactly (no configured noise).
+        cfg = dataclasses.replace(loader_cfg, camera_poses="nominal", perturb_sigma_t_m=0.0, perturb_sigma_rot_rad=0.0)
+        trace = _run(model, estimated, kept, info, cfg, inference_cfg)
+        poses = {obj_id: o.T_ref_obj for obj_id, o in trace.objects.items()}
+        scores = {obj_id: _score(trace, obj_id) for obj_id, o in trace.objects.items() if o.found}
+        timings = {
+            "single_view_and_cameras": unknown.timings_ms["total"],
+            **{k: v for k, v in trace.timings_ms.items() if k != "total"},
+            "total": unknown.timings_ms["total"] + trace.timings_ms["total"],
+        }
+        return MethodEstimate(poses, timings, notes, scores, unknown.extra)
     if method == "pvn3d":
         run = _single_view(model, scene, views[0], info, loader_cfg, inference_cfg, cache)
         poses = {obj_id: (run.objects[obj_id].T_cam_obj if obj_id in run.objects else None) for obj_id in run.classes}
@@ -312,6 +336,21 @@ def _fuse_with_estimated_cameras(
     # The TRUE relative poses serve only the error report, never the estimate.
     T_true = compose(invert_transform(scene.T_world_cam[views[0]]), scene.T_world_cam[list(views)])
     return poses, scores, {"camera_poses": camera_pose_report(views, cameras, T_true, ref_to_cam)}
+
+
+def _scene_with_estimated_cameras(
+    scene: SceneRecord, views: tuple[int, ...], camera_poses: Sequence[dict[str, Any]]
+) -> tuple[SceneRecord, tuple[int, ...]]:
+    """``scene`` whose "nominal" camera poses are the estimated ones (the reference camera at the
+    world origin, every estimated view at its ``T_ref_cam_est``), and the views that have one
+    (the reference first). The true poses are not read: fusion needs only the relative poses."""
+    given = np.tile(np.eye(4), (scene.num_views, 1, 1))  # the reference, and views never used
+    kept = [views[0]]
+    for entry in camera_poses:
+        if entry["estimated"]:
+            given[entry["camera"]] = np.asarray(entry["T_ref_cam_est"], dtype=np.float64)
+            kept.append(int(entry["camera"]))
+    return dataclasses.replace(scene, T_world_cam_nominal=given), tuple(kept)
 
 
 def _pose_errors(T_est: np.ndarray | None, T_true: np.ndarray) -> tuple[float | None, float | None]:
