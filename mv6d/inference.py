@@ -112,13 +112,11 @@ class InferenceConfig:
                 math.isfinite(value) and value > 0
             ):
                 raise ValueError(f"InferenceConfig.{name} must be a finite number > 0, got {value!r}")
-        for name in ("min_points", "max_iter", "object_net_min_points", "object_net_passes", "object_net_draws"):
+        counts = ("min_points", "max_iter", "object_net_min_points", "object_net_passes", "object_net_draws")
+        for name, least in (*((n, 1) for n in counts), ("object_refine_steps", 0)):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"InferenceConfig.{name} must be an int >= 1, got {value!r}")
-        value = self.object_refine_steps
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-            raise ValueError(f"InferenceConfig.object_refine_steps must be an int >= 0, got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+                raise ValueError(f"InferenceConfig.{name} must be an int >= {least}, got {value!r}")
         if not isinstance(self.use_centre_in_fit, bool):
             raise ValueError(
                 f"InferenceConfig.use_centre_in_fit must be a bool, got {self.use_centre_in_fit!r}"

@@ -74,7 +74,7 @@ def train_objects(
     )
 
     try:
-        _, cfg = load_model(checkpoint)
+        base_model, cfg = load_model(checkpoint)
         train_cfg = ObjectTrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed)
         split = load_split_json(data)
         if not split["train"]:
@@ -116,16 +116,12 @@ def train_objects(
     if warm_start:
         if getattr(cfg, part) is None:
             raise SystemExit(f"mv6d train-objects: --warm-start needs an {part} in {checkpoint}, it has none")
-        net_cfg = getattr(cfg, part)
-        net = ObjectKeypointNet(net_cfg)
-        net.load_state_dict(_part_state(checkpoint, part))
+        net_cfg, net = getattr(cfg, part), getattr(base_model, part)
     else:
         net_cfg = ObjectNetConfig(num_classes=cfg.num_classes - 1, num_keypoints=cfg.num_keypoints)
         net = ObjectKeypointNet(net_cfg)
-    coarse = None
-    if refiner:
-        coarse = ObjectKeypointNet(cfg.object_net)
-        coarse.load_state_dict(_part_state(checkpoint, "object_net"))
+    coarse = base_model.object_net if refiner else None  # the refiner is scored behind it
+    del base_model
     log_path = out / "metrics.jsonl"
     log_path.write_text("")
 
@@ -150,10 +146,3 @@ def train_objects(
     print(f"checkpoint: {out / 'checkpoint.pt'}")
     return 0
 
-
-def _part_state(checkpoint: Path, part: str) -> dict:
-    """The ``PART.*`` weights of a checkpoint (an object network), prefix removed."""
-    from mv6d.train.checkpoint import load_checkpoint
-
-    model = load_checkpoint(checkpoint)["model"]
-    return {k.removeprefix(f"{part}."): v for k, v in model.items() if k.startswith(f"{part}.")}

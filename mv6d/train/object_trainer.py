@@ -153,17 +153,17 @@ def evaluate_object_net(
     P = net.cfg.num_points
     l1, rot, coarse_rot, centre = [], [], [], []
 
-    def rotation_errors(kp: np.ndarray, true: np.ndarray, ids: list[int]) -> list[float]:
+    R_true = crop_rotations(crops, model_keypoints)
+
+    def rotation_errors(kp: np.ndarray, ids: list[int]) -> list[float]:
         out = []
         for b, m in enumerate(ids):
-            obj_kp = model_keypoints[CLASS_OBJ_IDS[int(crops.class_index[m])]]
-            R_true, _ = fit_rigid_transform(obj_kp, true[b])
             try:
-                R_est, _ = fit_rigid_transform(obj_kp, kp[b])
+                R_est, _ = fit_rigid_transform(model_keypoints[CLASS_OBJ_IDS[int(crops.class_index[m])]], kp[b])
             except ValueError:  # collapsed keypoints: as wrong as a rotation gets
                 out.append(180.0)
             else:
-                out.append(math.degrees(float(rotation_angle_rad(R_est, R_true))))
+                out.append(math.degrees(float(rotation_angle_rad(R_est, R_true[m]))))
         return out
 
     for lo in range(0, len(crops), batch_size):
@@ -172,14 +172,14 @@ def evaluate_object_net(
         kp = ObjectKeypointNet.keypoints_from_votes(xyz, net(xyz, feats, cls))
         true = (xyz[:, :, None, :] + targets)[:, 0]  # the same for every point
         if refiner is not None:
-            coarse_rot += rotation_errors(kp.double().numpy(), true.double().numpy(), ids)
+            coarse_rot += rotation_errors(kp.double().numpy(), ids)
             model_kp = torch.stack(
                 [torch.tensor(np.array(model_keypoints[CLASS_OBJ_IDS[int(crops.class_index[m])]]), dtype=xyz.dtype) for m in ids]
             )
             for _ in range(refine_steps):
                 kp = refine_keypoints(refiner, xyz, feats, cls, kp, model_kp)
         l1.append((kp - true).abs().mean(dim=(1, 2)).numpy())
-        rot += rotation_errors(kp.double().numpy(), true.double().numpy(), ids)
+        rot += rotation_errors(kp.double().numpy(), ids)
         centre += np.linalg.norm((kp[:, -1] - true[:, -1]).double().numpy(), axis=1).tolist()
     for m, w in zip(nets, was):
         m.train(w)
