@@ -100,7 +100,7 @@ def test_load_model_rebuilds_the_network(tmp_path, batch):
     with torch.no_grad():
         a, b = model(batch), loaded(batch)
     for x, y in zip(a, b):
-        assert torch.equal(x, y)
+        assert (x is None and y is None) or torch.equal(x, y)
 
 
 def test_load_model_names_the_differing_config_fields(tmp_path, batch):

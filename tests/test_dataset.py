@@ -267,6 +267,47 @@ def test_labels_match_the_visible_masks(data):
         np.testing.assert_array_equal(s.rgb_points.numpy(), s.images.numpy()[s.view_index.numpy(), :, v, u])
 
 
+def test_label_images_sample_the_visible_masks_at_block_centres(data):
+    root, records = data
+    stride = 4
+    ds = _dataset(root, replace(ALL_POINTS, label_image_stride=stride), view_lists=[(2, 0, 1)])
+    for sid in (0, 1):
+        rec = records[sid]
+        s = ds[_item(ds, sid, (2, 0, 1))]
+        h, w = INTR.height // stride, INTR.width // stride
+        assert s.label_images.shape == (3, h, w) and s.label_images.dtype == torch.int64
+        # independently: a per-pixel loop over the masks of each listed camera
+        for i, cam in enumerate((2, 0, 1)):
+            expected = np.zeros((h, w), dtype=np.int64)
+            for r in range(h):
+                for c in range(w):
+                    for k in range(len(rec.obj_ids)):  # the first object of the list wins
+                        if rec.masks_visib[cam, k, stride // 2 + stride * r, stride // 2 + stride * c]:
+                            expected[r, c] = label_of_obj_id(rec.obj_ids[k])
+                            break
+            np.testing.assert_array_equal(s.label_images[i].numpy(), expected)
+        assert len(np.unique(s.label_images.numpy())) > 2
+        # the points that sit on block centres carry the label of their block
+        u, v = s.pixel_uv[:, 0].numpy(), s.pixel_uv[:, 1].numpy()
+        on = ((u - stride // 2) % stride == 0) & ((v - stride // 2) % stride == 0)
+        assert on.sum() > 50
+        got = s.label_images.numpy()[s.view_index.numpy()[on], v[on] // stride, u[on] // stride]
+        np.testing.assert_array_equal(got, s.labels.numpy()[on])
+    # none by default; stacked by collate; a mix is refused
+    plain = _dataset(root, LoaderConfig(points_per_view=50), view_lists=[(0, 1)])
+    labelled = _dataset(root, LoaderConfig(points_per_view=50, label_image_stride=8), view_lists=[(0, 1)])
+    assert plain[0].label_images is None and collate_multiview([plain[0], plain[1]]).label_images is None
+    batch = collate_multiview([labelled[0], labelled[1]])
+    assert batch.label_images.shape == (2, 2, INTR.height // 8, INTR.width // 8)
+    assert torch.equal(batch.to("cpu").label_images, batch.label_images)
+    with pytest.raises(ValueError, match="label_images or none"):
+        collate_multiview([plain[0], labelled[1]])
+    with pytest.raises(ValueError, match="label_image_stride"):
+        LoaderConfig(label_image_stride=-1)
+    with pytest.raises(ValueError, match="exceeds"):
+        _dataset(root, LoaderConfig(points_per_view=50, label_image_stride=10_000), view_lists=[(0,)])[0]
+
+
 def test_objects_unseen_in_the_views_are_marked_invisible(data):
     root, records = data
     ds = _dataset(root, ALL_POINTS, view_lists=[(0, 1, 2), (2,), (1,)])

@@ -18,7 +18,7 @@ from scipy.special import softmax
 
 from mv6d.data.dataset import NUM_CLASSES, LoaderConfig, build_sample, collate_multiview, sample_seed_sequence
 from mv6d.model.network import NetOutput
-from mv6d.train.loss import LOSS_KEYS, LossConfig, focal_loss, foreground_l1, loss_dict
+from mv6d.train.loss import LOSS_KEYS, LossConfig, focal_loss, foreground_l1, image_seg_loss, loss_dict
 from test_dataset import KEYPOINTS, make_record
 
 
@@ -183,9 +183,44 @@ def test_total_is_the_weighted_sum():
     torch.testing.assert_close(custom["seg"], ce)
 
 
+def test_image_seg_term_is_a_pixel_focal_loss_on_resized_logits():
+    out, batch = _random_case()
+    g = torch.Generator().manual_seed(5)
+    B, V, h, w = 2, 3, 6, 8
+    logits = torch.randn(B, V, NUM_CLASSES, 3, 4, generator=g, dtype=torch.float64) * 2
+    batch.label_images = torch.randint(0, NUM_CLASSES, (B, V, h, w), generator=g)
+    out = out._replace(image_seg_logits=logits)
+    cfg = LossConfig(image_seg_weight=0.5)
+    losses = loss_dict(out, batch, cfg)
+    assert set(losses) == {*LOSS_KEYS, "image_seg"}
+    torch.testing.assert_close(
+        losses["total"], 12 * losses["keypoints"] + losses["seg"] + 12 * losses["centre"] + 0.5 * losses["image_seg"]
+    )
+    # independently: bilinear upsampling to (h, w), then the focal loss pixel by pixel in numpy
+    up = F.interpolate(logits.reshape(B * V, NUM_CLASSES, 3, 4), size=(h, w), mode="bilinear", align_corners=False)
+    p = softmax(up.numpy(), axis=1)
+    lab = batch.label_images.reshape(B * V, h, w).numpy()
+    p_t = np.take_along_axis(p, lab[:, None], axis=1)[:, 0]
+    expected = np.mean(-((1 - p_t) ** 2) * np.log(p_t))
+    assert math.isclose(float(losses["image_seg"]), expected, rel_tol=1e-9)
+    # logits at the label size are used as they are
+    same = torch.randn(B, V, NUM_CLASSES, h, w, generator=g, dtype=torch.float64)
+    direct = focal_loss(same.movedim(2, -1), batch.label_images)
+    torch.testing.assert_close(image_seg_loss(same, batch), direct)
+    # weight 0 leaves the term (and the need for its inputs) out
+    assert "image_seg" not in loss_dict(out._replace(image_seg_logits=None), batch)
+    with pytest.raises(ValueError, match="image_seg_head=True"):
+        loss_dict(out._replace(image_seg_logits=None), batch, cfg)
+    del batch.label_images
+    with pytest.raises(ValueError, match="label_image_stride"):
+        loss_dict(out, batch, cfg)
+    with pytest.raises(ValueError, match="image_seg_weight"):
+        LossConfig(image_seg_weight=-1.0)
+
+
 def test_losses_do_not_depend_on_the_batch_size():
     out, batch = _random_case(B=1)
-    twice_out = NetOutput(*(torch.cat([t, t]) for t in out))
+    twice_out = NetOutput(*(None if t is None else torch.cat([t, t]) for t in out))
     twice_batch = SimpleNamespace(**{k: torch.cat([v, v]) for k, v in vars(batch).items()})
     one, two = loss_dict(out, batch), loss_dict(twice_out, twice_batch)
     for key in LOSS_KEYS:

@@ -73,6 +73,10 @@ def _batch(
     )
 
 
+def _point_wise(out: NetOutput) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    return out.seg_logits, out.centre_offsets, out.keypoint_offsets
+
+
 # --- configuration -------------------------------------------------------------------------
 
 
@@ -218,7 +222,35 @@ def test_shapes_for_one_to_three_views_with_one_model() -> None:
             assert out.seg_logits.shape == (B, N, TINY.num_classes)
             assert out.centre_offsets.shape == (B, N, 3)
             assert out.keypoint_offsets.shape == (B, N, TINY.num_keypoints, 3)
-            assert all(t.is_contiguous() and torch.isfinite(t).all() for t in out)
+            assert all(t.is_contiguous() and torch.isfinite(t).all() for t in out if t is not None)
+
+
+def test_image_seg_head_gives_pixel_logits_and_leaves_the_point_outputs_alone() -> None:
+    torch.manual_seed(0)
+    plain = MV6DNet(TINY).eval()
+    with_head = MV6DNet(dataclasses.replace(TINY, image_seg_head=True)).eval()
+    missing, unexpected = with_head.load_state_dict(plain.state_dict(), strict=False)
+    assert sorted(missing) == ["image_seg.bias", "image_seg.weight"] and not unexpected
+    batch = _batch(2, 3, 30, seed=6)
+    with torch.no_grad():
+        a, b = plain(batch), with_head(batch)
+        maps = with_head.image_features(batch.images)
+    assert a.image_seg_logits is None
+    for name in ("seg_logits", "centre_offsets", "keypoint_offsets"):
+        torch.testing.assert_close(getattr(a, name), getattr(b, name))
+    B, V, C, h, w = b.image_seg_logits.shape
+    assert (B, V, C, (h, w)) == (2, 3, TINY.num_classes, tuple(maps.shape[-2:]))
+    # a 1 x 1 convolution: at each pixel, weight @ feature + bias
+    weight, bias = with_head.image_seg.weight[:, :, 0, 0], with_head.image_seg.bias
+    expected = torch.einsum("ck,bvkhw->bvchw", weight, maps) + bias[:, None, None]
+    torch.testing.assert_close(b.image_seg_logits, expected, rtol=1e-5, atol=1e-5)
+    # its loss trains the CNN (and only the head and the CNN)
+    with_head.train().zero_grad()
+    with_head(batch).image_seg_logits.logsumexp(2).mean().backward()
+    reached = {n.split(".", 1)[0] for n, p in with_head.named_parameters() if p.grad is not None and p.grad.abs().max() > 0}
+    assert reached == {"cnn", "image_seg"}
+    with pytest.raises(ValueError, match="image_seg_head must be a bool"):
+        dataclasses.replace(TINY, image_seg_head=1)
 
 
 def test_single_sample_single_view_trains() -> None:
@@ -257,7 +289,7 @@ def test_view_order_does_not_matter() -> None:
     permuted.view_index = relabel[batch.view_index]
     with torch.no_grad():
         a, b = net(batch), net(permuted)
-    for x, y in zip(a, b):
+    for x, y in zip(_point_wise(a), _point_wise(b)):
         torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-5)
 
 
@@ -270,7 +302,7 @@ def test_cached_per_view_image_maps_give_the_same_outputs() -> None:
         per_view = [net.image_features(batch.images[:, v : v + 1]) for v in range(3)]
         maps = torch.cat(per_view, dim=1)
         a, b = net(batch), net(batch, image_maps=maps)
-    for x, y in zip(a, b):
+    for x, y in zip(_point_wise(a), _point_wise(b)):
         torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-5)
     with pytest.raises(ValueError, match="image_maps must have shape"):
         net(batch, image_maps=maps[:, :2])
@@ -283,7 +315,7 @@ def test_outputs_invariant_to_translating_the_cloud() -> None:
     shifted = SimpleNamespace(**vars(batch))
     shifted.points = batch.points + torch.tensor([0.4, -0.3, 1.7], dtype=torch.float64)
     with torch.no_grad():
-        for x, y in zip(net(batch), net(shifted)):
+        for x, y in zip(_point_wise(net(batch)), _point_wise(net(shifted))):
             torch.testing.assert_close(x, y, rtol=1e-9, atol=1e-9)
 
 
@@ -308,7 +340,7 @@ def test_permuting_points_permutes_outputs_when_balls_hold_every_neighbour() -> 
     for name in ("points", "rgb_points", "normals", "view_index", "pixel_uv"):
         setattr(permuted, name, getattr(batch, name)[:, perm])
     with torch.no_grad():
-        for x, y in zip(net(batch), net(permuted)):
+        for x, y in zip(_point_wise(net(batch)), _point_wise(net(permuted))):
             torch.testing.assert_close(x[:, perm], y, rtol=1e-9, atol=1e-9)
 
 
@@ -320,7 +352,7 @@ def test_samples_of_a_batch_are_independent_in_eval() -> None:
         together = net(batch)
         for b in range(3):
             alone = net(SimpleNamespace(**{k: v[b : b + 1] for k, v in vars(batch).items()}))
-            for x, y in zip(together, alone):
+            for x, y in zip(_point_wise(together), _point_wise(alone)):
                 torch.testing.assert_close(x[b : b + 1], y, rtol=1e-4, atol=1e-5)
 
 

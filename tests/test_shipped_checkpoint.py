@@ -39,4 +39,4 @@ def test_shipped_checkpoint_loads_and_runs():
         out = model(batch)
     assert out.seg_logits.shape == (B, N, cfg.num_classes)
     assert out.keypoint_offsets.shape == (B, N, cfg.num_keypoints, 3)
-    assert all(torch.isfinite(t).all() for t in out)
+    assert all(torch.isfinite(t).all() for t in out if t is not None)

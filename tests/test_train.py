@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import shutil
 from pathlib import Path
 
@@ -28,7 +29,7 @@ from mv6d.inference import InferenceConfig
 from mv6d.model.config import MODEL_PRESETS, ModelConfig, SetAbstractionConfig, model_config, model_config_from_dict
 from mv6d.model.network import MV6DNet
 from mv6d.train.checkpoint import load_checkpoint, load_model
-from mv6d.train.loss import LOSS_KEYS
+from mv6d.train.loss import LOSS_KEYS, LossConfig
 from mv6d.train.schedule import cyclic_lr_scheduler, triangular2_lr
 from mv6d.train.trainer import (
     CHECKPOINT_NAME,
@@ -348,6 +349,62 @@ def test_init_from_starts_a_new_run_from_a_checkpoints_weights(three_view_data, 
         cli_train(config="tiny-random", data=three_view_data, out=tmp_path / "c", init_from=tmp_path / "missing.pt")
 
 
+def test_image_seg_loss_adds_a_head_that_learns_and_resumes(three_view_data, tmp_path, tiny_presets):
+    cfg = dataclasses.replace(
+        _resume_config(three_view_data, tmp_path / "aux"), steps=6, eval_every=0,
+        loss=LossConfig(keypoint_weight=0.0, image_seg_weight=1.0),
+    )  # fmt: skip
+    train(dataclasses.replace(cfg, steps=3))
+    train(cfg, resume=True)  # the head's weights and Adam state resume with the rest
+    rows = _metrics(cfg.out)
+    assert [r["step"] for r in rows] == list(range(1, 7))
+    first, last = rows[0]["image_seg"], rows[-1]["image_seg"]
+    assert all(math.isfinite(r["image_seg"]) for r in rows) and last < 0.9 * first, (first, last)
+    stored = json.loads((cfg.out / CONFIG_NAME).read_text())
+    assert stored["model_config"]["image_seg_head"] is True
+    assert stored["train_config"]["loss"]["image_seg_weight"] == 1.0
+    # still the preset's network for loading and inference (the head is a training aid)
+    model, model_cfg = load_model(cfg.out / CHECKPOINT_NAME, expected_cfg=MODEL_PRESETS["tiny-random"])
+    assert model_cfg.image_seg_head and model.image_seg is not None
+    # a run without the term resumes or starts from it: the head is dropped; and back again
+    with pytest.raises(ValueError, match="image_seg_weight"):
+        train(dataclasses.replace(cfg, steps=7, loss=LossConfig(keypoint_weight=0.0)), resume=True)
+    plain = dataclasses.replace(cfg, out=tmp_path / "plain", steps=1, loss=LossConfig(), init_from=cfg.out / CHECKPOINT_NAME)
+    train(plain)
+    assert "image_seg.weight" not in load_checkpoint(plain.out / CHECKPOINT_NAME)["model"]
+    again = dataclasses.replace(cfg, out=tmp_path / "again", steps=1, init_from=plain.out / CHECKPOINT_NAME)
+    train(again)
+    assert "image_seg.weight" in load_checkpoint(again.out / CHECKPOINT_NAME)["model"]
+
+
+def test_image_only_stage_trains_the_cnn_alone_and_seeds_a_full_run(three_view_data, tmp_path, tiny_presets):
+    cfg = dataclasses.replace(
+        _resume_config(three_view_data, tmp_path / "img"), steps=4, eval_every=4, image_only=True,
+        loss=LossConfig(image_seg_weight=1.0),
+    )  # fmt: skip
+    train(cfg)
+    rows = _metrics(cfg.out)
+    assert [r["kind"] for r in rows] == ["train"] * 4  # no evaluation of a network without trained heads
+    assert set(rows[0]) == {"kind", "step", "lr", "total", "image_seg", "steps_per_s"}
+    assert rows[-1]["image_seg"] < rows[0]["image_seg"]
+    # only the CNN and the head moved: every other weight is still the seeded initial one
+    torch.manual_seed(cfg.seed)
+    initial = MV6DNet(dataclasses.replace(MODEL_PRESETS["tiny-random"], image_seg_head=True)).state_dict()
+    trained = load_checkpoint(cfg.out / CHECKPOINT_NAME)["model"]
+    moved = {k.split(".", 1)[0] for k, v in trained.items() if v.is_floating_point() and not torch.equal(v, initial[k])}
+    assert moved == {"cnn", "image_seg"}
+    # the second stage starts the whole network from it
+    full = dataclasses.replace(cfg, out=tmp_path / "full", image_only=False, init_from=cfg.out / CHECKPOINT_NAME,
+                               steps=1, eval_every=0, base_lr=1e-12, max_lr=1e-12)  # fmt: skip
+    train(full)
+    after = load_checkpoint(full.out / CHECKPOINT_NAME)["model"]
+    cnn = [k for k, v in trained.items() if k.startswith("cnn.") and v.is_floating_point() and "running_" not in k]
+    assert cnn and all(torch.allclose(after[k], trained[k], atol=1e-6) for k in cnn)
+    assert {"seg", "centre", "keypoints", "image_seg"} <= set(_metrics(full.out)[0])
+    with pytest.raises(ValueError, match="needs loss.image_seg_weight > 0"):
+        dataclasses.replace(cfg, loss=LossConfig())
+
+
 def test_cli_checks_its_arguments(three_view_data, tmp_path, tiny_presets, capsys):
     presets = r"\['cpu', 'paper', 'tiny', 'tiny-random'\]"
     with pytest.raises(SystemExit, match=rf"unknown config 'huge'; choose one of {presets}"):
@@ -360,11 +417,19 @@ def test_cli_checks_its_arguments(three_view_data, tmp_path, tiny_presets, capsy
         cli_train(config="tiny", data=three_view_data, out=tmp_path / "a", steps=0)
     # tyro parses the signature; one step runs end to end
     args = ["--config", "tiny-random", "--data", str(three_view_data), "--out", str(tmp_path / "b"), "--steps", "1",
-            "--eval-every", "0", "--num-workers", "0", "--no-progress", "--view-counts", "3", "--keypoint-weight", "0"]  # fmt: skip
+            "--eval-every", "0", "--num-workers", "0", "--no-progress", "--view-counts", "3", "--keypoint-weight", "0",
+            "--image-seg-weight", "0.5"]  # fmt: skip
     assert tyro.cli(cli_train, args=args) == 0
     assert f"checkpoint: {tmp_path / 'b' / CHECKPOINT_NAME}" in capsys.readouterr().out
     stored = json.loads((tmp_path / "b" / "config.json").read_text())["train_config"]
     assert stored["loss"]["keypoint_weight"] == 0.0 and stored["loss"]["centre_weight"] == 12.0
+    assert stored["loss"]["image_seg_weight"] == 0.5
+    image_args = ["--config", "tiny-random", "--data", str(three_view_data), "--out", str(tmp_path / "i"), "--steps", "1",
+                  "--num-workers", "0", "--no-progress", "--image-only", "--image-seg-weight", "1"]  # fmt: skip
+    assert tyro.cli(cli_train, args=image_args) == 0
+    assert json.loads((tmp_path / "i" / "config.json").read_text())["train_config"]["image_only"] is True
+    with pytest.raises(SystemExit, match="needs loss.image_seg_weight > 0"):
+        cli_train(config="tiny", data=three_view_data, out=tmp_path / "a", image_only=True)
     with pytest.raises(SystemExit, match="LossConfig.seg_weight must be a finite number >= 0"):
         cli_train(config="tiny", data=three_view_data, out=tmp_path / "a", seg_weight=-1.0)
     with pytest.raises(SystemExit, match="already exists; pass --resume"):

@@ -23,6 +23,8 @@ def train(
     keypoint_weight: float = 12.0,
     seg_weight: float = 1.0,
     centre_weight: float = 12.0,
+    image_seg_weight: float = 0.0,
+    image_only: bool = False,
     camera_poses: Literal["true", "nominal"] = "true",
     models: Path | None = None,
     eval_every: int = 1000,
@@ -60,6 +62,12 @@ def train(
             segmentation and centres only, enough where an object network gives the keypoints).
         seg_weight: Weight of the segmentation (focal) loss (the paper: 1).
         centre_weight: Weight of the centre-offset loss (the paper: 12).
+        image_seg_weight: Weight of an auxiliary per-pixel segmentation loss on the CNN's maps
+            (not in the paper; 0: off). A non-zero weight adds a 1 x 1 convolution head that
+            inference ignores.
+        image_only: Train the CNN and its image-segmentation head alone (needs
+            --image-seg-weight > 0; one process, no evaluation): the cheap first stage of a
+            two-stage CPU schedule, whose second stage starts from it with --init-from.
         camera_poses: Camera poses given to the network: the true ones, or the scenes' nominal
             ones (WiggleCam: the poses a user believes in).
         models: Object models folder; default: DATA/models, else the project's assets/models.
@@ -104,8 +112,11 @@ def train(
             points_per_view=points_per_view, augment=augment, camera_poses=camera_poses, models_dir=models,
             eval_every=eval_every, eval_scenes=eval_scenes, checkpoint_every=checkpoint_every, log_every=log_every,
             num_workers=num_workers, seed=seed, init_from=None if init_from is None else Path(init_from),
-            amp=amp, device=device, progress=progress,
-            loss=LossConfig(keypoint_weight=keypoint_weight, seg_weight=seg_weight, centre_weight=centre_weight),
+            amp=amp, device=device, progress=progress, image_only=image_only,
+            loss=LossConfig(
+                keypoint_weight=keypoint_weight, seg_weight=seg_weight, centre_weight=centre_weight,
+                image_seg_weight=image_seg_weight,
+            ),
         )  # fmt: skip
         resolve_config(cfg)  # data layout and rig
         if init_from is not None and not resume:

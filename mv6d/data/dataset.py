@@ -130,6 +130,10 @@ class LoaderConfig:
     point colours (taken from the augmented images), never depth or geometry."""
     seed: int = 0
     """Seed of subsampling, pose noise and augmentation."""
+    label_image_stride: int = 0
+    """0: no label images; ``s >= 1``: every sample carries ``label_images``, the segmentation
+    label of each view sampled at the centre pixel of every ``s x s`` block (the targets of the
+    auxiliary image-segmentation loss, ``LossConfig.image_seg_weight``)."""
 
     def __post_init__(self) -> None:
         if self.points_per_view is not None and (
@@ -155,6 +159,9 @@ class LoaderConfig:
             )
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
             raise ValueError(f"LoaderConfig.seed must be an int >= 0, got {self.seed!r}")
+        stride = self.label_image_stride
+        if isinstance(stride, bool) or not isinstance(stride, (int, np.integer)) or stride < 0:
+            raise ValueError(f"LoaderConfig.label_image_stride must be an int >= 0, got {stride!r}")
 
 
 @dataclass
@@ -202,6 +209,10 @@ class MultiViewSample:
     """The scene."""
     view_list: tuple[int, ...]
     """Camera indices of the scene's views, the first one defines ``ref``."""
+    label_images: torch.Tensor | None = None
+    """``(V, H // s, W // s)`` int64 segmentation label of every view at the centre pixel of each
+    ``s x s`` block (``s = LoaderConfig.label_image_stride``), labels as ``labels``; None when
+    the stride is 0."""
 
     @property
     def num_views(self) -> int:
@@ -244,6 +255,8 @@ class MultiViewBatch:
     T_ref_cam_true: torch.Tensor
     scene_ids: list[int]
     view_lists: list[tuple[int, ...]]
+    label_images: torch.Tensor | None = None
+    """``(B, V, h, w)`` int64, where the samples carry label images; else None."""
 
     def to(self, device: torch.device | str, non_blocking: bool = False) -> MultiViewBatch:
         """A copy with every tensor moved to ``device``."""
@@ -374,6 +387,11 @@ def build_sample(
     visible = np.bincount(instance[fg], minlength=K) > 0
 
     images = _images_tensor(rgb)
+    label_images = None
+    if cfg.label_image_stride:
+        label_images = torch.from_numpy(
+            _label_images(scene, idx, labels_of_objects, cfg.label_image_stride)
+        )
     return MultiViewSample(
         points=torch.from_numpy(points),
         rgb_points=torch.from_numpy(cloud.rgb).float().div_(255.0),
@@ -392,7 +410,27 @@ def build_sample(
         T_ref_cam_true=torch.from_numpy(compose(T_ref_world, T_true).astype(np.float32)),
         scene_id=int(scene.scene_id),
         view_list=views,
+        label_images=label_images,
     )
+
+
+def _label_images(scene: SceneRecord, idx: list[int], labels_of_objects: np.ndarray, stride: int) -> np.ndarray:
+    """``(V, H // stride, W // stride)`` int64 label at the centre pixel of each block of the
+    listed views (the first object of the scene's list wins where visible masks overlap, as for
+    the points)."""
+    H, W = scene.depth_m.shape[1:3]
+    h, w = H // stride, W // stride
+    if h < 1 or w < 1:
+        raise ValueError(f"LoaderConfig.label_image_stride {stride} exceeds the {W}x{H} images")
+    rows = stride // 2 + stride * np.arange(h)
+    cols = stride // 2 + stride * np.arange(w)
+    out = np.zeros((len(idx), h, w), dtype=np.int64)
+    if len(labels_of_objects):
+        K = len(labels_of_objects)
+        hits = scene.masks_visib[np.ix_(np.asarray(idx), np.arange(K), rows, cols)]  # (V, K, h, w)
+        on_object = hits.any(axis=1)
+        out[on_object] = labels_of_objects[np.argmax(hits, axis=1)[on_object]]
+    return out
 
 
 def _normalise_view_lists(
@@ -545,8 +583,12 @@ def collate_multiview(samples: Sequence[MultiViewSample]) -> MultiViewBatch:
             "instance", "centre_offsets", "keypoint_offsets", "T_ref_cam", "T_ref_cam_true",
         )
     }  # fmt: skip
+    with_labels = sorted({s.label_images is not None for s in samples})
+    if len(with_labels) > 1:
+        raise ValueError("samples must all carry label_images or none, got a mix")
     return MultiViewBatch(
         **stacked,
+        label_images=torch.stack([s.label_images for s in samples]) if with_labels[0] else None,
         T_ref_obj=_pad_objects([s.T_ref_obj for s in samples], torch.eye(4, dtype=first.T_ref_obj.dtype)),
         obj_ids=_pad_objects([s.obj_ids for s in samples], torch.zeros((), dtype=torch.int64)),
         visible=_pad_objects([s.visible for s in samples], torch.zeros((), dtype=torch.bool)),

@@ -24,6 +24,7 @@ __all__ = [
     "SetAbstractionConfig",
     "ObjectNetConfig",
     "ADD_ON_FIELDS",
+    "TRAINING_AID_FIELDS",
     "ModelConfig",
     "MODEL_PRESETS",
     "model_config",
@@ -107,6 +108,10 @@ ADD_ON_FIELDS: tuple[str, ...] = ("object_net", "object_refiner")
 """Fields of :class:`ModelConfig` (and weight prefixes of :class:`MV6DNet`) of the object-level
 networks, trained apart from the point-wise network (``mv6d train-objects``)."""
 
+TRAINING_AID_FIELDS: tuple[str, ...] = ("image_seg_head",)
+"""Fields of :class:`ModelConfig` of parts that only training reads (inference ignores them),
+so a preset's network with or without them is still that preset's network."""
+
 
 @dataclass(frozen=True)
 class ModelConfig:
@@ -182,6 +187,14 @@ class ModelConfig:
     head_widths: tuple[int, ...] = (1024, 512, 128)
     """Hidden widths of each of the segmentation, centre-offset and keypoint-offset heads."""
 
+    # --- Training aid ---
+    image_seg_head: bool = False
+    """A 1 x 1 convolution on the PSPNet maps giving per-pixel class logits, trained by the
+    auxiliary image-segmentation loss (``LossConfig.image_seg_weight``; PSPNet's own auxiliary
+    loss idea): ~4,800 labelled pixels per view supervise the CNN instead of the points'
+    ~1,000. Inference does not read it. Off in both presets; ``mv6d train`` switches it on with
+    a non-zero ``--image-seg-weight``."""
+
     # --- Optional object-level keypoint network (mv6d.model.object_keypoints) ---
     object_net: ObjectNetConfig | None = None
     """When set, the network carries an object keypoint network that replaces the point-wise
@@ -211,8 +224,9 @@ class ModelConfig:
             raise ValueError(f"ModelConfig.image_scale must be in (0, 1], got {self.image_scale!r}")
         if self.sampling not in ("fps", "random"):
             raise ValueError(f"ModelConfig.sampling must be 'fps' or 'random', got {self.sampling!r}")
-        if not isinstance(self.normalize_xyz, bool):
-            raise ValueError(f"ModelConfig.normalize_xyz must be a bool, got {self.normalize_xyz!r}")
+        for name in ("normalize_xyz", "image_seg_head"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"ModelConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if not self.sa_levels or not all(isinstance(s, SetAbstractionConfig) for s in self.sa_levels):
             raise ValueError("ModelConfig.sa_levels must be a non-empty tuple of SetAbstractionConfig")
         if len(self.fp_mlps) != len(self.sa_levels):

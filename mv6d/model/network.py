@@ -47,6 +47,9 @@ class NetOutput(NamedTuple):
     """``(B, N, 3)`` predicted ``centre - point``."""
     keypoint_offsets: torch.Tensor
     """``(B, N, num_keypoints, 3)`` predicted ``keypoint_k - point``."""
+    image_seg_logits: torch.Tensor | None = None
+    """``(B, V, num_classes, H', W')`` per-pixel class logits of the PSPNet maps, where the
+    network has ``cfg.image_seg_head`` (a training aid); else None."""
 
 
 def count_parameters(module: nn.Module) -> int:
@@ -133,6 +136,7 @@ class MV6DNet(nn.Module):
             cfg.fusion_global_widths,
         )
         self.heads = MV6DHeads(self.fusion.out_channels, cfg.head_widths, cfg.num_classes, cfg.num_keypoints)
+        self.image_seg = nn.Conv2d(cfg.rgb_feature_width, cfg.num_classes, 1) if cfg.image_seg_head else None
         # Run by mv6d.inference on each found object, not by forward (it needs the voted centres).
         self.object_net = None if cfg.object_net is None else ObjectKeypointNet(cfg.object_net)
         self.object_refiner = None if cfg.object_refiner is None else ObjectKeypointNet(cfg.object_refiner)
@@ -185,4 +189,18 @@ class MV6DNet(nn.Module):
         point_features = torch.cat([rgb, normals], dim=-1).transpose(1, 2)
         geometry_features = self.pointnet(points, point_features)
         fused = self.fusion(rgb_features, geometry_features)
-        return NetOutput(*self.heads(fused))
+        image_seg_logits = None if self.image_seg is None else self.image_segmentation(maps)
+        return NetOutput(*self.heads(fused), image_seg_logits=image_seg_logits)
+
+    def image_segmentation(self, maps: torch.Tensor) -> torch.Tensor:
+        """Per-pixel class logits of the image-segmentation head (``cfg.image_seg_head``).
+
+        Args:
+            maps: ``(B, V, rgb_feature_width, H', W')`` from :meth:`image_features`.
+
+        Returns:
+            ``(B, V, num_classes, H', W')``.
+        """
+        if self.image_seg is None:
+            raise ValueError("this network has no image-segmentation head (ModelConfig.image_seg_head=False)")
+        return self.image_seg(maps.flatten(0, 1)).unflatten(0, tuple(maps.shape[:2]))

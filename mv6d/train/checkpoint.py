@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from mv6d.model.config import ADD_ON_FIELDS, ModelConfig, ObjectNetConfig, model_config_from_dict
+from mv6d.model.config import ADD_ON_FIELDS, TRAINING_AID_FIELDS, ModelConfig, ObjectNetConfig, model_config_from_dict
 from mv6d.model.network import MV6DNet
 
 __all__ = [
@@ -339,7 +339,8 @@ def load_model(
         expected_cfg: when given, the stored config must equal it in every field but
             the object networks (``ADD_ON_FIELDS``): they are add-ons of a trained point-wise
             network (``mv6d train-objects``), so a ``cpu`` checkpoint with one is still a ``cpu``
-            network; the returned model carries it when the stored config has it.
+            network; the returned model carries it when the stored config has it. Training aids
+            (``TRAINING_AID_FIELDS``) are ignored too.
         map_location: device of the returned network.
 
     Returns:
@@ -360,7 +361,8 @@ def load_model(
     if expected_cfg is not None:
         if not isinstance(expected_cfg, ModelConfig):
             raise ValueError(f"expected_cfg must be a ModelConfig or None, got {type(expected_cfg).__name__}")
-        differing = [n for n in config_differences(cfg, expected_cfg) if n not in ADD_ON_FIELDS]
+        ignored = (*ADD_ON_FIELDS, *TRAINING_AID_FIELDS)
+        differing = [n for n in config_differences(cfg, expected_cfg) if n not in ignored]
         if differing:
             detail = "; ".join(
                 f"{n}: stored {getattr(cfg, n)!r}, expected {getattr(expected_cfg, n)!r}" for n in differing

@@ -8,6 +8,12 @@
   (``offset = target - point``, ``mv6d/conventions.md``), over FOREGROUND points only
   (``labels > 0``), averaged over those points and their coordinates (and the 8 keypoints).
 
+An optional auxiliary term (not in the paper; PSPNet's auxiliary-loss idea) adds
+``image_seg_weight * L_image``: the focal loss of the CNN's per-pixel class logits
+(``NetOutput.image_seg_logits``, bilinearly resized to the label images) against the batch's
+``label_images``, averaged over every pixel. It gives the CNN dense targets, which speeds up the
+segmentation of short CPU runs; inference never reads those logits.
+
 MV6D averages every term on its own, which makes the weights (the PVN3D code's 12 / 1 / 12)
 and the learning rate independent of the batch size. A batch without foreground gives offset
 losses of exactly 0 that still depend on the predictions, so every parameter keeps a (zero)
@@ -27,7 +33,7 @@ from mv6d.data.dataset import MultiViewBatch
 __all__ = ["LossConfig", "focal_loss", "foreground_l1", "loss_dict", "LOSS_KEYS"]
 
 LOSS_KEYS: tuple[str, ...] = ("total", "seg", "centre", "keypoints")
-"""Keys of :func:`loss_dict`."""
+"""Keys of :func:`loss_dict` (with ``"image_seg"`` too where ``image_seg_weight > 0``)."""
 
 
 @dataclass(frozen=True)
@@ -42,9 +48,12 @@ class LossConfig:
     """Weight of the centre-offset L1 term (lambda_3)."""
     focal_gamma: float = 2.0
     """Focusing parameter gamma of the focal loss; 0 gives the cross-entropy."""
+    image_seg_weight: float = 0.0
+    """Weight of the auxiliary per-pixel segmentation term (module docstring); 0 leaves it out.
+    Needs a network with ``ModelConfig.image_seg_head`` and batches with ``label_images``."""
 
     def __post_init__(self) -> None:
-        for name in ("keypoint_weight", "seg_weight", "centre_weight", "focal_gamma"):
+        for name in ("keypoint_weight", "seg_weight", "centre_weight", "focal_gamma", "image_seg_weight"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
                 math.isfinite(value) and value >= 0
@@ -125,7 +134,8 @@ def loss_dict(out: object, batch: MultiViewBatch, cfg: LossConfig = LossConfig()
 
     Returns:
         ``{"total", "seg", "centre", "keypoints"}``: scalar float32 tensors; ``"total"`` is
-        ``keypoint_weight * keypoints + seg_weight * seg + centre_weight * centre``.
+        ``keypoint_weight * keypoints + seg_weight * seg + centre_weight * centre``, plus
+        ``image_seg_weight * image_seg`` and the key ``"image_seg"`` where that weight is > 0.
     """
     if not isinstance(cfg, LossConfig):
         raise ValueError(f"cfg must be a LossConfig, got {type(cfg).__name__}")
@@ -154,4 +164,42 @@ def loss_dict(out: object, batch: MultiViewBatch, cfg: LossConfig = LossConfig()
     centre = foreground_l1(preds["centre_offsets"], batch.centre_offsets, foreground)
     keypoints = foreground_l1(preds["keypoint_offsets"], batch.keypoint_offsets, foreground)
     total = cfg.keypoint_weight * keypoints + cfg.seg_weight * seg + cfg.centre_weight * centre
-    return {"total": total, "seg": seg, "centre": centre, "keypoints": keypoints}
+    terms = {"seg": seg, "centre": centre, "keypoints": keypoints}
+    if cfg.image_seg_weight > 0:
+        terms["image_seg"] = image_seg_loss(getattr(out, "image_seg_logits", None), batch, cfg.focal_gamma)
+        total = total + cfg.image_seg_weight * terms["image_seg"]
+    return {"total": total, **terms}
+
+
+def image_seg_loss(logits: torch.Tensor | None, batch: MultiViewBatch, gamma: float = 2.0) -> torch.Tensor:
+    """Focal loss of per-pixel class logits against the batch's label images.
+
+    Args:
+        logits: ``(B, V, C, H', W')`` (``NetOutput.image_seg_logits``); resized bilinearly to the
+            label images where their sizes differ.
+        batch: with ``label_images (B, V, h, w)`` int64 (``LoaderConfig.label_image_stride``).
+        gamma: focusing parameter.
+
+    Returns:
+        Scalar tensor: the loss averaged over every pixel of every view.
+    """
+    if not isinstance(logits, torch.Tensor):
+        raise ValueError(
+            "the image-segmentation loss needs out.image_seg_logits: build the network with "
+            "ModelConfig.image_seg_head=True"
+        )
+    labels = getattr(batch, "label_images", None)
+    if not isinstance(labels, torch.Tensor):
+        raise ValueError(
+            "the image-segmentation loss needs batch.label_images: build the samples with "
+            "LoaderConfig.label_image_stride > 0"
+        )
+    if logits.ndim != 5 or labels.ndim != 4 or logits.shape[:2] != labels.shape[:2]:
+        raise ValueError(
+            f"image_seg_logits must be (B, V, C, H', W') and label_images (B, V, h, w) with one B, V; "
+            f"got {tuple(logits.shape)} and {tuple(labels.shape)}"
+        )
+    flat = logits.flatten(0, 1)
+    if tuple(flat.shape[-2:]) != tuple(labels.shape[-2:]):
+        flat = F.interpolate(flat, size=tuple(labels.shape[-2:]), mode="bilinear", align_corners=False)
+    return focal_loss(flat.movedim(1, -1), labels.flatten(0, 1), gamma)

@@ -67,7 +67,7 @@ from mv6d.train.checkpoint import (
     to_plain,
     unwrap_model,
 )
-from mv6d.train.loss import LOSS_KEYS, LossConfig, loss_dict
+from mv6d.train.loss import LossConfig, image_seg_loss, loss_dict
 from mv6d.train.schedule import cyclic_lr_scheduler
 
 __all__ = [
@@ -86,6 +86,9 @@ __all__ = [
 ]
 
 CHECKPOINT_NAME = "latest.pt"
+LABEL_IMAGE_STRIDE = 8
+"""Stride of the label images of the auxiliary image-segmentation loss: 80 x 60 labels for
+640 x 480 images, the size of the ``cpu`` preset's PSPNet maps (other sizes are resized)."""
 METRICS_NAME = "metrics.jsonl"
 CONFIG_NAME = "config.json"
 
@@ -131,6 +134,11 @@ class TrainConfig:
     project's ``assets/models``."""
     loss: LossConfig = LossConfig()
     """Loss weights and focal gamma."""
+    image_only: bool = False
+    """Train the CNN and its image-segmentation head alone (``loss.image_seg_weight > 0``): each
+    step runs the PSPNet on the batch's images and nothing else, about three times cheaper than
+    a full step. The first stage of a two-stage CPU schedule; the second starts the whole
+    network from it (``init_from``). One process only, no periodic evaluation."""
     inference: InferenceConfig = InferenceConfig()
     """Voting and fitting settings of the periodic evaluation."""
     eval_every: int = 1000
@@ -199,6 +207,10 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.amp must be 'none', 'bf16' or 'fp16', got {self.amp!r}")
         if not isinstance(self.loss, LossConfig) or not isinstance(self.inference, InferenceConfig):
             raise ValueError("TrainConfig.loss must be a LossConfig and TrainConfig.inference an InferenceConfig")
+        if not isinstance(self.image_only, bool):
+            raise ValueError(f"TrainConfig.image_only must be a bool, got {self.image_only!r}")
+        if self.image_only and not self.loss.image_seg_weight > 0:
+            raise ValueError("TrainConfig.image_only trains the image-segmentation loss alone: it needs loss.image_seg_weight > 0")
 
 
 RESUME_MAY_CHANGE: tuple[str, ...] = (
@@ -472,6 +484,9 @@ def train(cfg: TrainConfig, resume: bool = False) -> Path:
     if not isinstance(cfg, TrainConfig):
         raise ValueError(f"cfg must be a TrainConfig, got {type(cfg).__name__}")
     dist = dist_utils.init_distributed(cfg.device)
+    if cfg.image_only and dist.world_size > 1:
+        dist_utils.cleanup()
+        raise ValueError("TrainConfig.image_only runs in one process (it leaves most parameters unused)")
     try:
         return _train(cfg, resume, dist)
     finally:
@@ -497,6 +512,9 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
         cfg = dataclasses.replace(cfg, cycle_steps=ckpt["train_config"]["cycle_steps"])
     cfg = resolve_config(cfg)
     model_cfg = model_config(cfg.model)
+    with_image_seg = cfg.loss.image_seg_weight > 0
+    if with_image_seg:
+        model_cfg = dataclasses.replace(model_cfg, image_seg_head=True)
     if ckpt is not None:
         _check_resumable(ckpt["train_config"] or {}, cfg, ckpt_path)
         differing = config_differences(model_config_from_dict(ckpt["model_config"]), model_cfg)
@@ -514,6 +532,7 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
     loader_cfg = LoaderConfig(
         points_per_view=cfg.points_per_view, camera_poses=cfg.camera_poses,
         augment=AugmentConfig() if cfg.augment else None, seed=cfg.seed,
+        label_image_stride=LABEL_IMAGE_STRIDE if with_image_seg else 0,
     )  # fmt: skip
     train_set = MultiViewDataset(cfg.data, "train", models, view_lists, loader_cfg)
     sampler = ViewCountBatchSampler(
@@ -523,12 +542,12 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
     steps_per_epoch = len(sampler)
     eval_set = None
     eval_ids = fmt.load_split_json(cfg.data)[cfg.eval_split][: cfg.eval_scenes]
-    if dist.is_main and cfg.eval_every > 0 and eval_ids:
+    if dist.is_main and cfg.eval_every > 0 and eval_ids and not cfg.image_only:
         eval_set = MultiViewDataset(
             cfg.data, cfg.eval_split, models, [lists[0] for lists in view_lists.values()],
-            dataclasses.replace(loader_cfg, augment=None), scene_ids=eval_ids,
+            dataclasses.replace(loader_cfg, augment=None, label_image_stride=0), scene_ids=eval_ids,
         )  # fmt: skip
-    elif dist.is_main and cfg.eval_every > 0:
+    elif dist.is_main and cfg.eval_every > 0 and not cfg.image_only:
         warnings.warn(f"{cfg.data} has no {cfg.eval_split} scenes: the run will not be evaluated", stacklevel=2)
 
     # model, optimiser, schedule (the same initial weights on every rank)
@@ -538,8 +557,14 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
         # A resumed run already holds its weights; the initial ones matter only at step 0.
         # Point-wise weights only: an object keypoint network (mv6d train-objects) is not
         # carried into a new point-wise training run.
+        # The image-segmentation head is a training aid: kept where both networks have it.
         state = load_model(cfg.init_from, expected_cfg=model_cfg)[0].state_dict()
-        model.load_state_dict({k: v for k, v in state.items() if k.split(".", 1)[0] not in ADD_ON_FIELDS})
+        state = {k: v for k, v in state.items() if k.split(".", 1)[0] not in ADD_ON_FIELDS}
+        if not with_image_seg:
+            state = {k: v for k, v in state.items() if not k.startswith("image_seg.")}
+        missing, unexpected = model.load_state_dict(state, strict=False)
+        if unexpected or any(not k.startswith("image_seg.") for k in missing):
+            raise ValueError(f"{cfg.init_from}: weights do not fit the network (missing {missing}, unexpected {unexpected})")
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.max_lr)
     scheduler = cyclic_lr_scheduler(optimizer, cfg.base_lr, cfg.max_lr, cfg.cycle_steps)
     scaler = torch.amp.GradScaler("cuda", enabled=device.type == "cuda" and cfg.amp == "fp16")
@@ -605,9 +630,15 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
         batch = next(batches).to(device)
 
         # forward, backward, update (the loss in float32 even under autocast)
-        with autocast:
-            output = model(batch)
-        losses = loss_dict(output, batch, cfg.loss)
+        if cfg.image_only:
+            with autocast:
+                logits = net.image_segmentation(net.image_features(batch.images))
+            image_seg = image_seg_loss(logits, batch, cfg.loss.focal_gamma)
+            losses = {"total": cfg.loss.image_seg_weight * image_seg, "image_seg": image_seg}
+        else:
+            with autocast:
+                output = model(batch)
+            losses = loss_dict(output, batch, cfg.loss)
         optimizer.zero_grad(set_to_none=True)
         scaler.scale(losses["total"]).backward()
         scaler.step(optimizer)
@@ -617,14 +648,16 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
         step += 1
 
         # logging: losses averaged over the ranks
-        logged = dist_utils.all_reduce_mean({k: losses[k].detach() for k in LOSS_KEYS}, device)
+        logged = dist_utils.all_reduce_mean({k: v.detach() for k, v in losses.items()}, device)
         if not math.isfinite(logged["total"]):
             raise FloatingPointError(f"non-finite loss at step {step}: {logged}")
         bar.update(1)
-        bar.set_postfix(
-            loss=f"{logged['total']:.4f}", seg=f"{logged['seg']:.4f}", centre_mm=f"{logged['centre'] * 1e3:.1f}",
-            kp_mm=f"{logged['keypoints'] * 1e3:.1f}", lr=f"{lr:.2e}", refresh=False,
-        )  # fmt: skip
+        shown = {"loss": f"{logged['total']:.4f}"}
+        for key, label, scale in (("seg", "seg", 1), ("centre", "centre_mm", 1e3), ("keypoints", "kp_mm", 1e3),
+                                  ("image_seg", "img_seg", 1)):  # fmt: skip
+            if key in logged:
+                shown[label] = f"{logged[key] * scale:.4f}" if scale == 1 else f"{logged[key] * scale:.1f}"
+        bar.set_postfix(**shown, lr=f"{lr:.2e}", refresh=False)
         if dist.is_main and (step % cfg.log_every == 0 or step == cfg.steps):
             rate = (step - tic_step) / max(time.perf_counter() - tic, 1e-9)
             _append_jsonl(out / METRICS_NAME, {"kind": "train", "step": step, "lr": lr, **logged, "steps_per_s": rate})
