@@ -113,6 +113,45 @@ def test_draw_crop_targets_point_at_the_true_keypoints(sample):
             assert 0 < np.linalg.norm(centre_error) < 0.1
 
 
+def test_cut_jitter_removes_one_side_of_a_plane():
+    from scipy.optimize import linprog
+
+    from mv6d.train.object_crops import _cut_side
+
+    rng = np.random.default_rng(4)
+    pts = rng.normal(size=(300, 3)) * [0.05, 0.03, 0.02]
+    shares = []
+    for _ in range(20):
+        keep = _cut_side(pts, rng, 0.5)
+        removed = ~keep
+        shares.append(removed.mean())
+        assert removed.mean() <= 0.5 + 1 / len(pts) and keep.sum() >= len(pts) // 2
+        if removed.sum() < 2:
+            continue
+        # independently: a separating plane w.x >= b + 1 (kept), w.x <= b - 1 (removed) exists
+        a_ub = np.vstack([-np.c_[pts[keep], -np.ones(keep.sum())], np.c_[pts[removed], -np.ones(removed.sum())]])
+        b_ub = -np.ones(len(pts))
+        assert linprog(np.zeros(4), A_ub=a_ub, b_ub=b_ub, bounds=[(None, None)] * 4).status == 0
+    assert 0.1 < np.mean(shares) < 0.4  # uniform in [0, 0.5]: mean 0.25
+    # uniform dropping alone is not separable like that (negative control)
+    dropped = rng.random(len(pts)) < 0.7
+    a_ub = np.vstack([-np.c_[pts[dropped], -np.ones(dropped.sum())], np.c_[pts[~dropped], -np.ones((~dropped).sum())]])
+    assert linprog(np.zeros(4), A_ub=a_ub, b_ub=-np.ones(len(pts)), bounds=[(None, None)] * 4).status == 2
+    with pytest.raises(ValueError, match="cut_prob"):
+        CropJitter(cut_prob=1.5)
+
+
+def test_cut_jitter_off_leaves_the_draws_unchanged(sample):
+    radii = {s.obj_id: _radius(s) for s in SHAPES}
+    crops = crops_of_sample(sample, radii)
+    plain = draw_crop(crops, 0, 64, np.random.default_rng(1), CropJitter())
+    off = draw_crop(crops, 0, 64, np.random.default_rng(1), CropJitter(cut_prob=0.0, cut_max=0.3))
+    cut = draw_crop(crops, 0, 64, np.random.default_rng(1), CropJitter(cut_prob=1.0))
+    for a, b in zip(plain, off):
+        np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(plain[0], cut[0])
+
+
 def test_network_is_invariant_to_point_order_and_repeated_points():
     torch.manual_seed(0)
     net = ObjectKeypointNet(SMALL).eval()
@@ -213,8 +252,10 @@ def test_train_objects_cli_writes_a_checkpoint_the_pipeline_uses(tmp_path):
     torch.manual_seed(0)
     base = save_checkpoint(tmp_path / "base.pt", MV6DNet(cfg), None, None, 7, 1, cfg)
     out = tmp_path / "objects"
-    assert train_objects(checkpoint=base, data=data, out=out, epochs=2, batch_size=4, test_scenes=1, eval_every=1, progress=False) == 0
+    assert train_objects(checkpoint=base, data=data, out=out, epochs=2, batch_size=4, test_scenes=1, eval_every=1,
+                         cut_prob=0.5, progress=False) == 0  # fmt: skip
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert load_checkpoint(out / "checkpoint.pt")["extra"]["object_net"]["jitter"]["cut_prob"] == 0.5
     assert [r["epoch"] for r in rows] == [1, 2] and all("test_rot_median_deg" in r for r in rows)
     assert (out / "crops_train.npz").is_file() and (out / "crops_test.npz").is_file()
     assert (out / "training.png").stat().st_size > 10_000
@@ -225,6 +266,8 @@ def test_train_objects_cli_writes_a_checkpoint_the_pipeline_uses(tmp_path):
         torch.testing.assert_close(model.state_dict()[name], value, msg=name)
     with pytest.raises(SystemExit, match="mv6d train-objects"):
         train_objects(checkpoint=tmp_path / "missing.pt", data=data, out=out, progress=False)
+    with pytest.raises(SystemExit, match="mv6d train-objects: CropJitter needs 0 <= cut_prob"):
+        train_objects(checkpoint=base, data=data, out=out, cut_prob=2.0, progress=False)
 
 
 def test_attach_keeps_the_base_checkpoint_and_a_point_wise_resume_ignores_the_add_on(tmp_path):

@@ -21,6 +21,9 @@ def train_objects(
     seed: int = 0,
     warm_start: bool = False,
     refiner: bool = False,
+    keep_min: float = 0.7,
+    leak_max: float = 0.15,
+    cut_prob: float = 0.0,
     progress: bool = True,
 ) -> int:
     """Train an object keypoint network (``mv6d.model.object_keypoints``) on ground-truth crops
@@ -50,9 +53,14 @@ def train_objects(
             weights, e.g. to go on training it on more scenes.
         refiner: Train the refiner network (``MV6DNet.object_refiner``) behind CHECKPOINT's
             object network instead of the object network itself.
+        keep_min: Crop jitter: keep a uniform share in [keep_min, 1] of an object's points.
+        leak_max: Crop jitter: add surrounding points up to this share of the crop.
+        cut_prob: Crop jitter: probability that a crop loses every point on one side of a random
+            plane (up to half of them), as a weak segmentation gives a face to another class.
         progress: Show progress bars.
     """
     import json
+    from dataclasses import asdict
 
     import numpy as np
     import torch
@@ -62,7 +70,7 @@ def train_objects(
     from mv6d.model.config import ObjectNetConfig
     from mv6d.model.object_keypoints import ObjectKeypointNet
     from mv6d.train.checkpoint import CheckpointError, attach_object_net, load_model
-    from mv6d.train.object_crops import ObjectCropSet
+    from mv6d.train.object_crops import CropJitter, ObjectCropSet
     from mv6d.train.object_trainer import (
         ObjectTrainConfig,
         build_crop_set,
@@ -76,6 +84,7 @@ def train_objects(
     try:
         base_model, cfg = load_model(checkpoint)
         train_cfg = ObjectTrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed)
+        jitter = CropJitter(keep_min=keep_min, leak_max=leak_max, cut_prob=cut_prob)
         split = load_split_json(data)
         if not split["train"]:
             raise ValueError(f"{data} has no training scenes")
@@ -137,11 +146,13 @@ def train_objects(
             f.write(json.dumps(row) + "\n")
         print(json.dumps({k: round(v, 3) for k, v in row.items()}), flush=True)
         info = {"epoch": epoch, "of_epochs": epochs, "source": str(checkpoint), "data": str(data),
-                "train_scenes": len(train_ids), "train_crops": len(train_crops), **row}  # fmt: skip
+                "train_scenes": len(train_ids), "train_crops": len(train_crops), "jitter": asdict(jitter), **row}  # fmt: skip
         attach_object_net(checkpoint, out / "checkpoint.pt", net, net_cfg, info, part=part)
 
     rotations = crop_rotations(train_crops, keypoints) if refiner else None
-    rows = train_object_net(net, train_crops, train_cfg, on_epoch=on_epoch, progress=progress, rotations=rotations)
+    rows = train_object_net(
+        net, train_crops, train_cfg, jitter, on_epoch=on_epoch, progress=progress, rotations=rotations
+    )
     print(f"curves: {plot_object_training(rows, out / 'training.png')}")
     print(f"checkpoint: {out / 'checkpoint.pt'}")
     return 0

@@ -34,6 +34,12 @@ class CropJitter:
     """Keep a uniform share in [keep_min, 1] of the object's points."""
     leak_max: float = 0.15
     """Add surrounding points up to this share of the crop (uniform in [0, leak_max])."""
+    cut_prob: float = 0.0
+    """Probability that a crop also loses a PART: every point on one side of a plane of random
+    direction, a uniform share in [0, cut_max] of them, as when the segmentation of a short
+    training run gives a face of the object to another class (uniform dropping keeps the shape)."""
+    cut_max: float = 0.5
+    """Largest share of the points a cut removes."""
 
     def __post_init__(self) -> None:
         if not (self.centre_sigma_m >= 0 and 0 < self.keep_min <= 1 and 0 <= self.leak_max < 1):
@@ -41,6 +47,8 @@ class CropJitter:
                 "CropJitter needs centre_sigma_m >= 0, 0 < keep_min <= 1 and 0 <= leak_max < 1, got "
                 f"{self.centre_sigma_m}, {self.keep_min}, {self.leak_max}"
             )
+        if not (0 <= self.cut_prob <= 1 and 0 <= self.cut_max < 1):
+            raise ValueError(f"CropJitter needs 0 <= cut_prob <= 1 and 0 <= cut_max < 1, got {self.cut_prob}, {self.cut_max}")
 
 
 @dataclass
@@ -180,6 +188,8 @@ def draw_crop(
     centre = crops.keypoints[m, -1].astype(np.float64)
     if jitter is not None:
         keep = rng.random(len(pts)) < rng.uniform(jitter.keep_min, 1.0)
+        if jitter.cut_prob > 0 and rng.random() < jitter.cut_prob:  # no draw at all without cuts
+            keep &= _cut_side(pts, rng, jitter.cut_max)
         if keep.sum() >= 3:
             pts, feats = pts[keep], feats[keep]
         near = slice(crops.near_start[m], crops.near_start[m + 1])
@@ -193,6 +203,14 @@ def draw_crop(
     xyz, f = crop_object(pts, feats[:, :3], feats[:, 3:], centre, num_points, rng)
     targets = (crops.keypoints[m][None, :, :] - centre).astype(np.float32) - xyz[:, None, :]
     return xyz, f, targets
+
+
+def _cut_side(pts: np.ndarray, rng: np.random.Generator, cut_max: float) -> np.ndarray:
+    """``(n,)`` bool: False for the points on one side of a random plane, a uniform share in
+    ``[0, cut_max]`` of ``pts (n, 3)``."""
+    direction = rng.normal(size=3)
+    along = pts @ (direction / max(np.linalg.norm(direction), 1e-12))
+    return along >= np.quantile(along, rng.uniform(0.0, cut_max))
 
 
 def batch_of_crops(
