@@ -66,7 +66,7 @@ def train(
             (not in the paper; 0: off). A non-zero weight adds a 1 x 1 convolution head that
             inference ignores.
         image_only: Train the CNN and its image-segmentation head alone (needs
-            --image-seg-weight > 0; one process, no evaluation): the cheap first stage of a
+            --image-seg-weight > 0; one process, no evaluation): the first stage of a
             two-stage CPU schedule, whose second stage starts from it with --init-from.
         camera_poses: Camera poses given to the network: the true ones, or the scenes' nominal
             ones (WiggleCam: the poses a user believes in).

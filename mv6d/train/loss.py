@@ -11,8 +11,9 @@
 An optional auxiliary term (not in the paper; PSPNet's auxiliary-loss idea) adds
 ``image_seg_weight * L_image``: the focal loss of the CNN's per-pixel class logits
 (``NetOutput.image_seg_logits``, bilinearly resized to the label images) against the batch's
-``label_images``, averaged over every pixel. It gives the CNN dense targets, which speeds up the
-segmentation of short CPU runs; inference never reads those logits.
+``label_images``, averaged over every pixel. It gives the CNN dense targets; measured on the
+two-hour CPU schedule it left the point-wise focal loss unchanged (docs/experiments.md, "Eighth
+session"), but it is what a CNN-only first stage (``TrainConfig.image_only``) trains.
 
 MV6D averages every term on its own, which makes the weights (the PVN3D code's 12 / 1 / 12)
 and the learning rate independent of the batch size. A batch without foreground gives offset

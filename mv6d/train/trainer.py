@@ -136,9 +136,10 @@ class TrainConfig:
     """Loss weights and focal gamma."""
     image_only: bool = False
     """Train the CNN and its image-segmentation head alone (``loss.image_seg_weight > 0``): each
-    step runs the PSPNet on the batch's images and nothing else, about three times cheaper than
-    a full step. The first stage of a two-stage CPU schedule; the second starts the whole
-    network from it (``init_from``). One process only, no periodic evaluation."""
+    step runs the PSPNet on the batch's images and nothing else (2.2-2.4 steps per second on
+    one CPU thread, against about 1 for a full step). The first stage of a two-stage CPU
+    schedule; the second starts the whole network from it (``init_from``). One process only,
+    no periodic evaluation."""
     inference: InferenceConfig = InferenceConfig()
     """Voting and fitting settings of the periodic evaluation."""
     eval_every: int = 1000
