@@ -18,7 +18,7 @@ from scipy.special import softmax
 
 from mv6d.data.dataset import NUM_CLASSES, LoaderConfig, build_sample, collate_multiview, sample_seed_sequence
 from mv6d.model.network import NetOutput
-from mv6d.train.loss import LOSS_KEYS, LossConfig, focal_loss, foreground_l1, image_seg_loss, loss_dict
+from mv6d.train.loss import LOSS_KEYS, LossConfig, class_weights, focal_loss, foreground_l1, image_seg_loss, loss_dict
 from test_dataset import KEYPOINTS, make_record
 
 
@@ -71,6 +71,38 @@ def test_focal_matches_a_per_point_loop(gamma):
     expected = np.mean([-((1 - p[i, c]) ** gamma) * np.log(p[i, c]) for i, c in enumerate(labels)])
     got = focal_loss(torch.from_numpy(logits), torch.from_numpy(labels), gamma)
     assert got.item() == pytest.approx(expected, rel=1e-10)
+
+
+@pytest.mark.parametrize("beta", [0.5, 1.0])
+def test_class_balanced_focal_matches_a_per_point_loop_over_counted_classes(beta):
+    rng = np.random.default_rng(5)
+    labels = np.concatenate([np.zeros(30, int), np.full(15, 2), np.full(5, 4)])  # class 1 and 3 absent
+    rng.shuffle(labels)
+    logits = rng.normal(size=(50, 5)) * 2
+    p = softmax(logits, axis=1)
+    count = {c: np.sum(labels == c) for c in set(labels)}
+    raw = {c: (n / 50) ** -beta for c, n in count.items()}
+    norm = sum(raw[c] * count[c] for c in count) / 50  # mean weight over the points
+    expected = np.mean([raw[c] / norm * -((1 - p[i, c]) ** 2) * np.log(p[i, c]) for i, c in enumerate(labels)])
+    got = focal_loss(torch.from_numpy(logits), torch.from_numpy(labels), 2.0, class_balance=beta)
+    assert got.item() == pytest.approx(expected, rel=1e-10)
+    weights = class_weights(torch.from_numpy(labels), 5, beta).numpy()
+    assert weights[1] == weights[3] == 0.0 and weights[4] > weights[2] > weights[0] > 0
+    assert np.mean(weights[labels]) == pytest.approx(1.0, rel=1e-12)
+    # One class only: every weight is 1, the plain loss.
+    same = torch.zeros(8, dtype=torch.int64)
+    x = torch.randn(8, 3, dtype=torch.float64)
+    torch.testing.assert_close(focal_loss(x, same, 2.0, class_balance=beta), focal_loss(x, same, 2.0))
+
+
+def test_class_balance_reaches_the_loss_dict_and_is_validated():
+    out, batch = _random_case()
+    plain, balanced = loss_dict(out, batch), loss_dict(out, batch, LossConfig(class_balance=0.5))
+    torch.testing.assert_close(balanced["seg"], focal_loss(out.seg_logits, batch.labels, 2.0, class_balance=0.5))
+    assert not torch.isclose(balanced["seg"], plain["seg"])
+    torch.testing.assert_close(balanced["centre"], plain["centre"])
+    with pytest.raises(ValueError, match="LossConfig.class_balance must be a finite number >= 0"):
+        LossConfig(class_balance=-0.5)
 
 
 def test_focal_is_below_cross_entropy_and_has_correct_gradients():

@@ -418,12 +418,12 @@ def test_cli_checks_its_arguments(three_view_data, tmp_path, tiny_presets, capsy
     # tyro parses the signature; one step runs end to end
     args = ["--config", "tiny-random", "--data", str(three_view_data), "--out", str(tmp_path / "b"), "--steps", "1",
             "--eval-every", "0", "--num-workers", "0", "--no-progress", "--view-counts", "3", "--keypoint-weight", "0",
-            "--image-seg-weight", "0.5"]  # fmt: skip
+            "--image-seg-weight", "0.5", "--class-balance", "0.5"]  # fmt: skip
     assert tyro.cli(cli_train, args=args) == 0
     assert f"checkpoint: {tmp_path / 'b' / CHECKPOINT_NAME}" in capsys.readouterr().out
     stored = json.loads((tmp_path / "b" / "config.json").read_text())["train_config"]
     assert stored["loss"]["keypoint_weight"] == 0.0 and stored["loss"]["centre_weight"] == 12.0
-    assert stored["loss"]["image_seg_weight"] == 0.5
+    assert stored["loss"]["image_seg_weight"] == 0.5 and stored["loss"]["class_balance"] == 0.5
     image_args = ["--config", "tiny-random", "--data", str(three_view_data), "--out", str(tmp_path / "i"), "--steps", "1",
                   "--num-workers", "0", "--no-progress", "--image-only", "--image-seg-weight", "1"]  # fmt: skip
     assert tyro.cli(cli_train, args=image_args) == 0

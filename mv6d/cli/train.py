@@ -23,6 +23,7 @@ def train(
     keypoint_weight: float = 12.0,
     seg_weight: float = 1.0,
     centre_weight: float = 12.0,
+    class_balance: float = 0.0,
     image_seg_weight: float = 0.0,
     image_only: bool = False,
     camera_poses: Literal["true", "nominal"] = "true",
@@ -62,6 +63,9 @@ def train(
             segmentation and centres only, enough where an object network gives the keypoints).
         seg_weight: Weight of the segmentation (focal) loss (the paper: 1).
         centre_weight: Weight of the centre-offset loss (the paper: 12).
+        class_balance: Exponent beta of the segmentation loss's class weights (n_c / n)^-beta,
+            from each batch's point counts, mean weight 1 (not in the paper; 0: unweighted, 0.5:
+            inverse square root of the class frequency).
         image_seg_weight: Weight of an auxiliary per-pixel segmentation loss on the CNN's maps
             (not in the paper; 0: off). A non-zero weight adds a 1 x 1 convolution head that
             inference ignores.
@@ -115,7 +119,7 @@ def train(
             amp=amp, device=device, progress=progress, image_only=image_only,
             loss=LossConfig(
                 keypoint_weight=keypoint_weight, seg_weight=seg_weight, centre_weight=centre_weight,
-                image_seg_weight=image_seg_weight,
+                class_balance=class_balance, image_seg_weight=image_seg_weight,
             ),
         )  # fmt: skip
         resolve_config(cfg)  # data layout and rig

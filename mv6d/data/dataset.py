@@ -362,15 +362,12 @@ def build_sample(
     points = cloud.points
     u, v = cloud.pixel_uv[:, 0], cloud.pixel_uv[:, 1]
 
-    # Which object's visible mask covers each point's pixel; visible masks are disjoint, and
-    # where a data set's are not, the first object of the scene's list wins.
+    # Which object's visible mask covers each point's pixel (_first_object).
     K = len(scene.obj_ids)
     instance = np.full(len(points), -1, dtype=np.int64)
     if K:
         # Gathered straight from the scene's masks: no copy of the (V, K, H, W) mask stack.
-        hits = scene.masks_visib[np.asarray(idx)[cloud.view_index], :, v, u]  # (N, K)
-        on_object = hits.any(axis=1)
-        instance[on_object] = np.argmax(hits[on_object], axis=1)
+        instance = _first_object(scene.masks_visib[np.asarray(idx)[cloud.view_index], :, v, u])  # (N, K) hits
     fg = instance >= 0
     labels = np.zeros(len(points), dtype=np.int64)
     labels[fg] = labels_of_objects[instance[fg]]
@@ -416,8 +413,7 @@ def build_sample(
 
 def _label_images(scene: SceneRecord, idx: list[int], labels_of_objects: np.ndarray, stride: int) -> np.ndarray:
     """``(V, H // stride, W // stride)`` int64 label at the centre pixel of each block of the
-    listed views (the first object of the scene's list wins where visible masks overlap, as for
-    the points)."""
+    listed views, by the points' rule (:func:`_first_object`)."""
     H, W = scene.depth_m.shape[1:3]
     h, w = H // stride, W // stride
     if h < 1 or w < 1:
@@ -428,9 +424,16 @@ def _label_images(scene: SceneRecord, idx: list[int], labels_of_objects: np.ndar
     if len(labels_of_objects):
         K = len(labels_of_objects)
         hits = scene.masks_visib[np.ix_(np.asarray(idx), np.arange(K), rows, cols)]  # (V, K, h, w)
-        on_object = hits.any(axis=1)
-        out[on_object] = labels_of_objects[np.argmax(hits, axis=1)[on_object]]
+        instance = _first_object(hits.transpose(0, 2, 3, 1))
+        out[instance >= 0] = labels_of_objects[instance[instance >= 0]]
     return out
+
+
+def _first_object(hits: np.ndarray) -> np.ndarray:
+    """``(...)`` int64 index of the object whose visible mask is hit, from ``(..., K)`` bool hits;
+    -1 where none is. Visible masks are disjoint; where a data set's are not, the first object of
+    the scene's list wins."""
+    return np.where(hits.any(axis=-1), np.argmax(hits, axis=-1), -1).astype(np.int64)
 
 
 def _normalise_view_lists(

@@ -3,7 +3,9 @@
     L = 12 * L_keypoints + 1 * L_segmentation + 12 * L_centre
 
 - ``L_segmentation``: focal loss (Lin et al. 2017, gamma 2, no class weighting), averaged over
-  all points of the batch.
+  all points of the batch. Optionally (not in the paper) each point is weighted by its class's
+  share of the batch's points to the power ``-class_balance``, the weights normalised to mean 1,
+  so that small objects (a tuna can has a tenth of a cracker box's points) weigh more.
 - ``L_centre`` / ``L_keypoints``: L1 distance between predicted and target offsets
   (``offset = target - point``, ``mv6d/conventions.md``), over FOREGROUND points only
   (``labels > 0``), averaged over those points and their coordinates (and the 8 keypoints).
@@ -31,7 +33,7 @@ import torch.nn.functional as F
 
 from mv6d.data.dataset import MultiViewBatch
 
-__all__ = ["LossConfig", "focal_loss", "foreground_l1", "loss_dict", "LOSS_KEYS"]
+__all__ = ["LossConfig", "class_weights", "focal_loss", "foreground_l1", "loss_dict", "LOSS_KEYS"]
 
 LOSS_KEYS: tuple[str, ...] = ("total", "seg", "centre", "keypoints")
 """Keys of :func:`loss_dict` (with ``"image_seg"`` too where ``image_seg_weight > 0``)."""
@@ -49,12 +51,16 @@ class LossConfig:
     """Weight of the centre-offset L1 term (lambda_3)."""
     focal_gamma: float = 2.0
     """Focusing parameter gamma of the focal loss; 0 gives the cross-entropy."""
+    class_balance: float = 0.0
+    """Exponent ``beta`` of the segmentation term's class weights ``(n_c / n)^-beta`` (``n_c``
+    points of class ``c`` in the batch, normalised so the mean weight per point is 1); 0 is the
+    paper's unweighted loss, 0.5 inverse-square-root frequency, 1 inverse frequency."""
     image_seg_weight: float = 0.0
     """Weight of the auxiliary per-pixel segmentation term (module docstring); 0 leaves it out.
     Needs a network with ``ModelConfig.image_seg_head`` and batches with ``label_images``."""
 
     def __post_init__(self) -> None:
-        for name in ("keypoint_weight", "seg_weight", "centre_weight", "focal_gamma", "image_seg_weight"):
+        for name in ("keypoint_weight", "seg_weight", "centre_weight", "focal_gamma", "class_balance", "image_seg_weight"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
                 math.isfinite(value) and value >= 0
@@ -62,7 +68,9 @@ class LossConfig:
                 raise ValueError(f"LossConfig.{name} must be a finite number >= 0, got {value!r}")
 
 
-def focal_loss(logits: torch.Tensor, labels: torch.Tensor, gamma: float = 2.0) -> torch.Tensor:
+def focal_loss(
+    logits: torch.Tensor, labels: torch.Tensor, gamma: float = 2.0, class_balance: float = 0.0
+) -> torch.Tensor:
     """Mean focal loss ``-(1 - p_t)^gamma log p_t`` over all points.
 
     Computed in float32 at least (from ``log_softmax``, so large logits stay stable), whatever
@@ -72,9 +80,11 @@ def focal_loss(logits: torch.Tensor, labels: torch.Tensor, gamma: float = 2.0) -
         logits: ``(..., C)`` unnormalised class scores.
         labels: ``(...)`` int64 class of each point, in ``0..C-1``.
         gamma: focusing parameter, >= 0.
+        class_balance: exponent ``beta`` >= 0 of the class weights (:func:`class_weights`);
+            0: every point weighs the same.
 
     Returns:
-        Scalar tensor: the loss averaged over every point.
+        Scalar tensor: the (weighted) loss averaged over every point.
     """
     if logits.ndim < 1 or labels.shape != logits.shape[:-1]:
         raise ValueError(
@@ -91,10 +101,21 @@ def focal_loss(logits: torch.Tensor, labels: torch.Tensor, gamma: float = 2.0) -
         raise ValueError(f"labels must lie in 0..{num_classes - 1}, got values in {low}..{high}")
     log_p = F.log_softmax(logits.to(torch.promote_types(logits.dtype, torch.float32)), dim=-1)
     log_p_t = log_p.gather(-1, labels.unsqueeze(-1)).squeeze(-1)
-    if gamma == 0:
-        return -log_p_t.mean()
-    weight = (1.0 - log_p_t.exp()).clamp_min(0.0).pow(gamma)
-    return -(weight * log_p_t).mean()
+    loss = -log_p_t if gamma == 0 else -(1.0 - log_p_t.exp()).clamp_min(0.0).pow(gamma) * log_p_t
+    if class_balance > 0:
+        loss = loss * class_weights(labels, num_classes, class_balance).to(loss.dtype)[labels]
+    return loss.mean()
+
+
+def class_weights(labels: torch.Tensor, num_classes: int, beta: float) -> torch.Tensor:
+    """``(C,)`` weight of each class: ``(n_c / n)^-beta`` for the ``n_c`` points of class ``c``
+    among the ``n`` of ``labels``, scaled so that the mean weight over those points is 1 (classes
+    absent from ``labels`` get 0; no point carries them). No gradient flows through the weights.
+    """
+    counts = torch.bincount(labels.reshape(-1), minlength=num_classes).to(torch.float64)
+    share = counts / counts.sum()
+    weights = torch.where(counts > 0, share.clamp_min(1e-12).pow(-beta), 0.0)
+    return weights / (weights * share).sum()
 
 
 def foreground_l1(pred: torch.Tensor, target: torch.Tensor, foreground: torch.Tensor) -> torch.Tensor:
@@ -161,7 +182,7 @@ def loss_dict(out: object, batch: MultiViewBatch, cfg: LossConfig = LossConfig()
                 f"out.{name} must have the shape of batch.{name} {tuple(target.shape)}, got {tuple(preds[name].shape)}"
             )
     foreground = labels > 0
-    seg = focal_loss(logits, labels, cfg.focal_gamma)
+    seg = focal_loss(logits, labels, cfg.focal_gamma, cfg.class_balance)
     centre = foreground_l1(preds["centre_offsets"], batch.centre_offsets, foreground)
     keypoints = foreground_l1(preds["keypoint_offsets"], batch.keypoint_offsets, foreground)
     total = cfg.keypoint_weight * keypoints + cfg.seg_weight * seg + cfg.centre_weight * centre
