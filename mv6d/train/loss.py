@@ -54,7 +54,9 @@ class LossConfig:
     class_balance: float = 0.0
     """Exponent ``beta`` of the segmentation term's class weights ``(n_c / n)^-beta`` (``n_c``
     points of class ``c`` in the batch, normalised so the mean weight per point is 1); 0 is the
-    paper's unweighted loss, 0.5 inverse-square-root frequency, 1 inverse frequency."""
+    paper's unweighted loss, 0.5 inverse-square-root frequency, 1 inverse frequency. On the
+    two-hour CPU schedule (160 FixCam scenes, 3 views) 0.5 raised ADD(-S) AUC by 1.6 +- 0.6; after
+    a CNN-only stage, 1.0 scored 1.4 +- 0.6 below 0.5 (docs/experiments.md, "Ninth session")."""
     image_seg_weight: float = 0.0
     """Weight of the auxiliary per-pixel segmentation term (module docstring); 0 leaves it out.
     Needs a network with ``ModelConfig.image_seg_head`` and batches with ``label_images``."""
