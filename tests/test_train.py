@@ -315,10 +315,15 @@ def test_run_files_and_refusals(three_view_data, tmp_path, tiny_presets):
     # a checkpoint written before a config field existed resumes as if it held the default
     data = torch.load(cfg.out / CHECKPOINT_NAME, weights_only=True)
     del data["train_config"]["camera_poses"]
+    del data["train_config"]["loss"]["class_balance"]  # nested configs too
     torch.save(data, cfg.out / CHECKPOINT_NAME)
     # a finished run resumed with the same steps has nothing to do
     assert train(cfg, resume=True) == cfg.out / CHECKPOINT_NAME
     assert load_checkpoint(cfg.out / CHECKPOINT_NAME)["step"] == 2
+    # a nested field that differs from the stored value still refuses
+    balanced = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, class_balance=0.5))
+    with pytest.raises(ValueError, match=r"the training config differs in \['loss'\]"):
+        train(balanced, resume=True)
 
 
 def test_init_from_starts_a_new_run_from_a_checkpoints_weights(three_view_data, tmp_path, tiny_presets, capsys):

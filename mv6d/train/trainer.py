@@ -410,11 +410,18 @@ def _autocast(device: torch.device, amp: str) -> contextlib.AbstractContextManag
 def _check_resumable(stored: Mapping[str, Any], current: TrainConfig, path: Path) -> None:
     """Refuse to resume a checkpoint of a different run (fields outside ``RESUME_MAY_CHANGE``).
 
-    A field the stored config lacks (written before the field existed) counts as its default.
+    A field the stored config lacks (written before the field existed) counts as its default, in
+    the nested configs too (e.g. ``loss.class_balance`` in a checkpoint older than that option).
     """
     now = to_plain(current)
     defaults = {f.name: to_plain(f.default) for f in dataclasses.fields(TrainConfig)}
-    was = {k: stored.get(k, defaults[k]) for k in now}
+
+    def with_defaults(value: Any, default: Any) -> Any:
+        if isinstance(value, dict) and isinstance(default, dict):
+            return {**default, **value}
+        return value
+
+    was = {k: with_defaults(stored.get(k, defaults[k]), defaults[k]) for k in now}
     differing = [k for k in now if k not in RESUME_MAY_CHANGE and was[k] != now[k]]
     if differing:
         detail = "; ".join(f"{k}: stored {was[k]!r}, now {now[k]!r}" for k in differing)
