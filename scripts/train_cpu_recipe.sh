@@ -1,23 +1,22 @@
 #!/usr/bin/env bash
-# The `cpu` config trained from scratch on two CPU cores in about two hours (issue 4's budget):
+# The `cpu` config trained from scratch on two CPU cores in 2 h 14 min measured (issue 4's budget: about 2 h):
 #   1. the point-wise network for segmentation and centres only (--keypoint-weight 0: the object
 #      networks give the keypoints), in two stages:
 #      a. the CNN and a per-pixel segmentation head alone, 2,000 steps (15 min measured);
-#      b. the full network from it, 1,500 steps with the class-balanced focal loss
-#         (--class-balance 0.5; 24-29 min measured);
+#      b. the full network from it, 5,000 steps with the class-balanced focal loss
+#         (--class-balance 0.5; 70 min measured);
 #   2. the object keypoint network on ground-truth crops of the first 449 training scenes
-#      (30 epochs, 38 min measured, plus the time to cut the crops);
-#   3. the object refiner on the crops of every training scene (10 epochs, 33 min measured, plus
-#      the time to cut the crops the first step lacks).
+#      (cutting the crops 5 min, then 30 epochs 21.5 min, measured alone);
+#   3. the object refiner on the crops of every training scene (cutting the crops the first step
+#      lacks, 6 min, then 10 epochs: 23 min in all, measured alone).
 # Steps 2 and 3 read only ground truth, never the point-wise weights, so they may run on another
 # machine at the same time.
 #
-# Measured result (docs/experiments.md, "Ninth session"; the point-wise network of step 1 with
-# the shipped object networks, which steps 2 and 3 reproduce): FixCam, 160 test scenes, 3 views,
-# ADD-S / ADD(-S) AUC 88.4 / 73.6: SHORT of issue 4's targets (90 / 80), which the shipped
-# checkpoint's longer schedule (about 5 h: assets/checkpoints/README.md) reaches (94.1 / 83.6).
-# The point-wise segmentation is what the two hours lack: like-coloured objects are confused.
-# The seventh session's single 2,000-step stage gave 86.4 / 71.0.
+# Measured result (docs/experiments.md, "Tenth session"): FixCam, 160 test scenes, 3 views,
+# ADD-S / ADD(-S) AUC 91.8 / 79.5: ADD-S meets issue 4's target (90), ADD(-S) misses its 80 by
+# 0.5 points. The shipped checkpoint's longer schedule (about 5 h: assets/checkpoints/README.md)
+# gives 94.1 / 83.6. The point-wise segmentation is what short
+# schedules lack: like-coloured objects are confused. 1,500 full steps gave 88.4 / 73.6.
 #
 # Usage: scripts/train_cpu_recipe.sh [DATA] [RUN]
 #   DATA: a MovingCam dataset (default data/mv-ycb-movingcam, from
@@ -39,8 +38,8 @@ mv6d train --config cpu --data "$data" --out "$cnn" --steps 2000 --base-lr 5e-5 
     --checkpoint-every 250 --num-workers 1 $(resume_flag "$cnn")
 
 point="$run/pointwise"
-mv6d train --config cpu --data "$data" --out "$point" --init-from "$cnn/latest.pt" --steps 1500 \
-    --base-lr 5e-5 --max-lr 1e-3 --cycle-steps 1500 --keypoint-weight 0 --image-seg-weight 1 \
+mv6d train --config cpu --data "$data" --out "$point" --init-from "$cnn/latest.pt" --steps 5000 \
+    --base-lr 5e-5 --max-lr 1e-3 --cycle-steps 5000 --keypoint-weight 0 --image-seg-weight 1 \
     --class-balance 0.5 --eval-every 0 --checkpoint-every 250 --num-workers 1 $(resume_flag "$point")
 
 mv6d train-objects --checkpoint "$point/latest.pt" --data "$data" --out "$run/objects" \
