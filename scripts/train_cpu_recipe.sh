@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The `cpu` config trained from scratch on two CPU cores in 2 h 14 min measured (issue 4's budget: about 2 h):
+# The `cpu` config trained from scratch on two CPU cores: 2 h 14 min measured (issue 4's budget:
+# about 2 h):
 #   1. the point-wise network for segmentation and centres only (--keypoint-weight 0: the object
 #      networks give the keypoints), in two stages:
 #      a. the CNN and a per-pixel segmentation head alone, 2,000 steps (15 min measured);
@@ -15,8 +16,8 @@
 # Measured result (docs/experiments.md, "Tenth session"): FixCam, 160 test scenes, 3 views,
 # ADD-S / ADD(-S) AUC 91.8 / 79.5: ADD-S meets issue 4's target (90), ADD(-S) misses its 80 by
 # 0.5 points. The shipped checkpoint's longer schedule (about 5 h: assets/checkpoints/README.md)
-# gives 94.1 / 83.6. The point-wise segmentation is what short
-# schedules lack: like-coloured objects are confused. 1,500 full steps gave 88.4 / 73.6.
+# gives 94.1 / 83.6. The point-wise segmentation is what short schedules lack (like-coloured
+# objects are confused): 1,500 full steps instead of 5,000 gave 88.4 / 73.6.
 #
 # Usage: scripts/train_cpu_recipe.sh [DATA] [RUN]
 #   DATA: a MovingCam dataset (default data/mv-ycb-movingcam, from
