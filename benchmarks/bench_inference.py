@@ -25,7 +25,8 @@ slow multi-threaded runs many times over; ``OMP_WAIT_POLICY=PASSIVE`` in the env
 (before Python starts) avoids that, and the header line prints the setting.
 
 Run: ``python benchmarks/bench_inference.py [--threads 2] [--repeats 5] [--scenes 4]
-[--views 1 2 3 4] [--data data/mv-ycb-movingcam] [--no-gpu]``.
+[--views 1 2 3 4] [--data data/mv-ycb-movingcam] [--no-gpu] [--object-net-passes P]
+[--object-refine-steps S]`` (the last two override ``InferenceConfig``'s defaults).
 """
 
 from __future__ import annotations
@@ -138,6 +139,7 @@ def bench_view_count(
     points_per_view: int,
     repeats: int,
     info: ModelInfo,
+    infer_cfg: InferenceConfig = InferenceConfig(),
 ) -> ViewCountResult:
     """Time ``repeats`` rounds of end-to-end inference on every scene with views ``0..views-1``.
 
@@ -148,9 +150,9 @@ def bench_view_count(
         points_per_view: the loader's budget (the model preset's ``points_per_view``).
         repeats: rounds over ``scenes``.
         info: object tables (``model_info``): keypoints for the targets and the fit, radii.
+        infer_cfg: voting and fitting settings.
     """
     loader_cfg = LoaderConfig(points_per_view=points_per_view)
-    infer_cfg = InferenceConfig()
     device = next(model.parameters()).device
     view_list = tuple(range(views))
 
@@ -230,11 +232,20 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=4, help="test scenes per round")
     parser.add_argument("--views", type=int, nargs="+", default=[1, 2, 3, 4])
     parser.add_argument("--no-gpu", action="store_true", help="skip the paper preset on CUDA")
+    parser.add_argument("--object-net-passes", type=int, default=None, help="default: InferenceConfig's")
+    parser.add_argument("--object-refine-steps", type=int, default=None, help="default: InferenceConfig's")
     args = parser.parse_args()
     if args.threads < 1 or args.repeats < 1 or args.scenes < 1:
         raise SystemExit("--threads, --repeats and --scenes must be >= 1")
     if any(v < 1 or v > 4 for v in args.views):
         raise SystemExit(f"--views must lie in 1..4 (MovingCam has 4 cameras), got {args.views}")
+    overrides = {
+        k: v for k in ("object_net_passes", "object_refine_steps") if (v := getattr(args, k)) is not None
+    }
+    try:
+        infer_cfg = InferenceConfig(**overrides)
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from None
     torch.set_num_threads(args.threads)
     data = args.data if (args.data / "split.json").is_file() else None
     scenes, origin = load_scenes(data, args.scenes)
@@ -245,9 +256,10 @@ def main() -> None:
     print(
         f"cpu preset, checkpoint {args.checkpoint.name}; {origin}; torch {torch.__version__}, "
         f"{args.threads} CPU thread(s), OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}; "
-        f"{args.repeats} repeats; baseline RSS {_max_rss_mb():.0f} MB"
+        f"{args.repeats} repeats; object network passes {infer_cfg.object_net_passes}, refiner steps "
+        f"{infer_cfg.object_refine_steps}; baseline RSS {_max_rss_mb():.0f} MB"
     )
-    cpu_results = [bench_view_count(model, scenes, v, cfg.points_per_view, args.repeats, info) for v in sorted(args.views)]
+    cpu_results = [bench_view_count(model, scenes, v, cfg.points_per_view, args.repeats, info, infer_cfg) for v in sorted(args.views)]
     print_table(f"CPU, cpu preset ({cfg.points_per_view} points per view)", cpu_results)
     three = [r for r in cpu_results if r.views == 3]
     if three:
@@ -262,7 +274,7 @@ def main() -> None:
     paper = model_config("paper")
     torch.manual_seed(0)
     gpu_model = MV6DNet(paper).to(device).eval()
-    gpu_results = [bench_view_count(gpu_model, scenes, v, paper.points_per_view, args.repeats, info) for v in sorted(args.views)]
+    gpu_results = [bench_view_count(gpu_model, scenes, v, paper.points_per_view, args.repeats, info, infer_cfg) for v in sorted(args.views)]
     print_table(
         f"GPU ({torch.cuda.get_device_name(device)}), paper preset, random weights "
         f"({paper.points_per_view} points per view; build_sample on the CPU)",

@@ -103,7 +103,10 @@ class InferenceConfig:
     object network's passes, each in the frame of the pose fitted to the previous keypoints;
     0 turns the refiner off. On 20 fresh MovingCam test scenes (ids 1009..1199, in no table) with
     3 views, 0 / 1 / 2 / 3 / 4 / 6 steps gave ADD(-S) AUC 72.0 / 77.9 / 79.2 / 79.7 / 80.0 / 80.3
-    and a median rotation error of 18.1 / 6.0 / 3.3 / 3.0 / 2.7 / 2.6 degrees."""
+    and a median rotation error of 18.1 / 6.0 / 3.3 / 3.0 / 2.7 / 2.6 degrees. On 60 fresh FixCam
+    scenes (docs/experiments.md, "Eleventh session"), 6 steps with 3 ``object_net_passes`` gave
+    +0.3 ADD(-S) AUC for the shipped checkpoint and +1.0 for a two-hour one, for 17 ms more at 3
+    views; the defaults stay, as docs/results.md was measured with them."""
 
     def __post_init__(self) -> None:
         for name in ("bandwidth_m", "refine_radius_factor"):

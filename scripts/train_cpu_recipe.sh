@@ -1,23 +1,31 @@
 #!/usr/bin/env bash
-# The `cpu` config trained from scratch on two CPU cores: 2 h 14 min measured (issue 4's budget:
-# about 2 h):
+# The `cpu` config trained from scratch on two CPU cores in about 2 h 8 min (each stage measured
+# alone, docs/experiments.md, "Eleventh session"; issue 4's budget: about 2 h):
 #   1. the point-wise network for segmentation and centres only (--keypoint-weight 0: the object
 #      networks give the keypoints), in two stages:
-#      a. the CNN and a per-pixel segmentation head alone, 2,000 steps (15 min measured);
+#      a. the CNN and a per-pixel segmentation head alone, 2,000 steps (14 min 47 s with one
+#         loader process; with two, as here, the same losses step for step and 17% less time
+#         over 250 steps: about 12 min);
 #      b. the full network from it, 5,000 steps with the class-balanced focal loss
-#         (--class-balance 0.5; 70 min measured);
+#         (--class-balance 0.5; 70 min);
 #   2. the object keypoint network on ground-truth crops of the first 449 training scenes
-#      (cutting the crops 5 min, then 30 epochs 21.5 min, measured alone);
-#   3. the object refiner on the crops of every training scene (cutting the crops the first step
-#      lacks, 6 min, then 10 epochs: 23 min in all, measured alone).
+#      (cutting the crops in 2 processes 2 min 49 s, then 30 epochs 21.5 min);
+#   3. the object refiner on the crops of every training scene (cutting the 450 scenes the first
+#      step lacks 2 min 42 s, then 10 epochs 18.5 min).
 # Steps 2 and 3 read only ground truth, never the point-wise weights, so they may run on another
 # machine at the same time.
 #
-# Measured result (docs/experiments.md, "Tenth session"): FixCam, 160 test scenes, 3 views,
-# ADD-S / ADD(-S) AUC 91.8 / 79.5: ADD-S meets issue 4's target (90), ADD(-S) misses its 80 by
-# 0.5 points. The shipped checkpoint's longer schedule (about 5 h: assets/checkpoints/README.md)
-# gives 94.1 / 83.6. The point-wise segmentation is what short schedules lack (like-coloured
-# objects are confused): 1,500 full steps instead of 5,000 gave 88.4 / 73.6.
+# Measured result, FixCam, 160 test scenes, 3 views, ADD-S / ADD(-S) AUC (issue 4's targets:
+# 90 / 80), two trainings of this schedule:
+#   with the default inference settings:                     91.8 / 79.5 and 92.4 / 80.2;
+#   with 3 object-network passes and 6 refiner steps
+#   (chosen on 60 fresh FixCam scenes that are in no table):  91.8 / 80.2 and 92.5 / 80.3:
+#     mv6d eval --checkpoint RUN/model.pt --data data/mv-ycb-fixcam --views 3 --method mv6d \
+#         --object-net-passes 3 --object-refine-steps 6
+# The shipped checkpoint's longer schedule (about 5 h: assets/checkpoints/README.md) gives
+# 94.1 / 83.6 (94.3 / 83.9 with those settings). The point-wise segmentation is what short
+# schedules lack (like-coloured objects are confused): 1,500 full steps instead of 5,000 gave
+# 88.4 / 73.6.
 #
 # Usage: scripts/train_cpu_recipe.sh [DATA] [RUN]
 #   DATA: a MovingCam dataset (default data/mv-ycb-movingcam, from
@@ -36,7 +44,7 @@ resume_flag() { if [ -f "$1/latest.pt" ]; then echo --resume; fi; }
 cnn="$run/cnn"
 mv6d train --config cpu --data "$data" --out "$cnn" --steps 2000 --base-lr 5e-5 --max-lr 1e-3 \
     --cycle-steps 2000 --image-only --image-seg-weight 1 --points-per-view 64 --eval-every 0 \
-    --checkpoint-every 250 --num-workers 1 $(resume_flag "$cnn")
+    --checkpoint-every 250 --num-workers 2 $(resume_flag "$cnn")
 
 point="$run/pointwise"
 mv6d train --config cpu --data "$data" --out "$point" --init-from "$cnn/latest.pt" --steps 5000 \
@@ -44,13 +52,13 @@ mv6d train --config cpu --data "$data" --out "$point" --init-from "$cnn/latest.p
     --class-balance 0.5 --eval-every 0 --checkpoint-every 250 --num-workers 1 $(resume_flag "$point")
 
 mv6d train-objects --checkpoint "$point/latest.pt" --data "$data" --out "$run/objects" \
-    --scenes 449 --epochs 30 --eval-every 3 --threads 2
+    --scenes 449 --epochs 30 --eval-every 3 --threads 2 --workers 2
 
 mkdir -p "$run/refiner"
 # the refiner's crops start from the object network's (its cache is extended, not rebuilt)
 [ -f "$run/refiner/crops_train.npz" ] || cp "$run/objects/crops_train.npz" "$run/objects/crops_test.npz" "$run/refiner/"
 mv6d train-objects --checkpoint "$run/objects/checkpoint.pt" --data "$data" --out "$run/refiner" \
-    --refiner --epochs 10 --eval-every 2 --threads 2
+    --refiner --epochs 10 --eval-every 2 --threads 2 --workers 2
 
 cp "$run/refiner/checkpoint.pt" "$run/model.pt"
 echo "checkpoint: $run/model.pt"

@@ -28,7 +28,8 @@ from mv6d.model.network import MV6DNet
 from mv6d.model.object_keypoints import ObjectKeypointNet, crop_object
 from mv6d.train.checkpoint import attach_object_net, load_checkpoint, load_model, restore_training_state, save_checkpoint
 from mv6d.train.object_crops import CropJitter, ObjectCropSet, batch_of_crops, crops_of_sample, draw_crop
-from mv6d.train.object_trainer import ObjectTrainConfig, evaluate_object_net, train_object_net
+from mv6d.data.models import load_object_models
+from mv6d.train.object_trainer import ObjectTrainConfig, build_crop_set, crop_dataset, evaluate_object_net, train_object_net
 from test_dataset import KEYPOINTS, SHAPES, make_record
 from test_inference import MODEL_KEYPOINTS, MODEL_POINTS, OBJECTS, RADII, add_m, make_scene, oracle_predictions
 from test_train import tiny_model_config, write_tiny_dataset
@@ -268,6 +269,8 @@ def test_train_objects_cli_writes_a_checkpoint_the_pipeline_uses(tmp_path):
         train_objects(checkpoint=tmp_path / "missing.pt", data=data, out=out, progress=False)
     with pytest.raises(SystemExit, match="mv6d train-objects: CropJitter needs 0 <= cut_prob"):
         train_objects(checkpoint=base, data=data, out=out, cut_prob=2.0, progress=False)
+    with pytest.raises(SystemExit, match="--workers >= 0"):
+        train_objects(checkpoint=base, data=data, out=out, workers=-1, progress=False)
 
 
 def test_attach_keeps_the_base_checkpoint_and_a_point_wise_resume_ignores_the_add_on(tmp_path):
@@ -474,3 +477,17 @@ def test_copy_object_nets_script_moves_both_add_ons_and_keeps_the_target(tmp_pat
             torch.testing.assert_close(part.state_dict()[name], value, msg=name)
     for name, value in target_model.state_dict().items():
         torch.testing.assert_close(loaded.state_dict()[name], value, msg=name)
+
+
+def test_crops_cut_in_worker_processes_equal_those_of_the_main_process(tmp_path):
+    data = write_tiny_dataset(tmp_path / "data", scene_ids=(0, 1, 2))
+    models = load_object_models(data / "models")
+    radius = {m.obj_id: m.diameter_m / 2 for m in models}
+    dataset = crop_dataset(data, "train", [0, 1, 2], models, points_per_view=400, seed=0)
+    serial = build_crop_set(dataset, radius, progress=False)
+    parallel = build_crop_set(dataset, radius, progress=False, workers=2)
+    assert len(serial) > 0 and sorted(set(serial.scene_ids.tolist())) == [0, 1, 2]
+    for field in dataclasses.fields(ObjectCropSet):
+        np.testing.assert_array_equal(getattr(parallel, field.name), getattr(serial, field.name), err_msg=field.name)
+    with pytest.raises(ValueError, match="workers must be an int >= 0"):
+        build_crop_set(dataset, radius, progress=False, workers=-1)

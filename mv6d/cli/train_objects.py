@@ -18,6 +18,7 @@ def train_objects(
     eval_every: int = 5,
     models: Path | None = None,
     threads: int | None = None,
+    workers: int = 2,
     seed: int = 0,
     warm_start: bool = False,
     refiner: bool = False,
@@ -48,6 +49,8 @@ def train_objects(
         eval_every: Evaluate on the test crops every this many epochs (and after the last).
         models: Object models folder; default: DATA/models, else the project's assets/models.
         threads: torch CPU threads; default: torch's choice.
+        workers: Processes that cut the crops (0: the main process); the crops are the same
+            for any number.
         seed: Seed of the crop draws and the initial weights.
         warm_start: Start from CHECKPOINT's network (its config and weights) instead of new
             weights, e.g. to go on training it on more scenes.
@@ -88,8 +91,8 @@ def train_objects(
         split = load_split_json(data)
         if not split["train"]:
             raise ValueError(f"{data} has no training scenes")
-        if eval_every < 1 or test_scenes < 0 or (scenes is not None and scenes < 1):
-            raise ValueError("--eval-every must be >= 1, --test-scenes >= 0 and --scenes >= 1")
+        if eval_every < 1 or test_scenes < 0 or workers < 0 or (scenes is not None and scenes < 1):
+            raise ValueError("--eval-every must be >= 1, --test-scenes >= 0, --workers >= 0 and --scenes >= 1")
         if refiner and cfg.object_net is None:
             raise ValueError(f"--refiner trains behind an object network, and {checkpoint} has none (train it first)")
     except (ValueError, FileNotFoundError, CheckpointError) as exc:
@@ -110,7 +113,7 @@ def train_objects(
         if not missing:
             return cached.subset(np.flatnonzero(np.isin(cached.scene_ids, ids)))
         dataset = crop_dataset(data, which, missing, obj_models, cfg.points_per_view, seed)
-        built = build_crop_set(dataset, radius, progress=progress)
+        built = build_crop_set(dataset, radius, progress=progress, workers=workers)
         result = built if cached is None else ObjectCropSet.concatenate([cached, built])
         result.save(path)
         return result.subset(np.flatnonzero(np.isin(result.scene_ids, ids)))

@@ -19,6 +19,7 @@ It is evaluated behind the object network, as inference runs it.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -118,12 +119,18 @@ def crop_dataset(
     return MultiViewDataset(data, split, models, crop_view_lists(num_cameras), loader, scene_ids=scene_ids)
 
 
-def build_crop_set(dataset: MultiViewDataset, radius_m: Mapping[int, float], progress: bool = True) -> ObjectCropSet:
-    """The ground-truth crops of every item of ``dataset`` (its current epoch's draws)."""
-    parts = [
-        crops_of_sample(dataset[i], radius_m)
-        for i in tqdm(range(len(dataset)), desc="crops", unit="sample", disable=not progress)
-    ]
+def build_crop_set(
+    dataset: MultiViewDataset, radius_m: Mapping[int, float], progress: bool = True, workers: int = 0
+) -> ObjectCropSet:
+    """The ground-truth crops of every item of ``dataset`` (its current epoch's draws), in item
+    order. ``workers > 0`` cuts them in that many loader processes; every item's draws come from
+    its own seeds, so the crops are the same as with ``workers = 0`` (the main process)."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
+        raise ValueError(f"workers must be an int >= 0, got {workers!r}")
+    # batch_size=None hands each item to collate_fn alone: the worker builds and cuts it.
+    cut = functools.partial(crops_of_sample, radius_m=dict(radius_m))
+    loader = torch.utils.data.DataLoader(dataset, batch_size=None, num_workers=workers, collate_fn=cut)
+    parts = list(tqdm(loader, total=len(dataset), desc="crops", unit="sample", disable=not progress))
     return ObjectCropSet.concatenate(parts)
 
 
