@@ -1,11 +1,10 @@
 #!/usr/bin/env bash
-# The `cpu` config trained from scratch on two CPU cores in about 2 h 8 min (each stage measured
+# The `cpu` config trained from scratch on two CPU cores in 2 h 10 min (each stage measured
 # alone, docs/experiments.md, "Eleventh session"; issue 4's budget: about 2 h):
 #   1. the point-wise network for segmentation and centres only (--keypoint-weight 0: the object
 #      networks give the keypoints), in two stages:
-#      a. the CNN and a per-pixel segmentation head alone, 2,000 steps (14 min 47 s with one
-#         loader process; with two, as here, the same losses step for step and 17% less time
-#         over 250 steps: about 12 min);
+#      a. the CNN and a per-pixel segmentation head alone, 2,000 steps with two loader
+#         processes (14 min 25 s; the same weights as with one, which took 14 min 47 s);
 #      b. the full network from it, 5,000 steps with the class-balanced focal loss
 #         (--class-balance 0.5; 70 min);
 #   2. the object keypoint network on ground-truth crops of the first 449 training scenes
