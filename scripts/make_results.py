@@ -2,7 +2,7 @@
 
 One command runs every evaluation and writes the page, its plots, and the JSON / BOP files:
 
-    OMP_NUM_THREADS=1 python scripts/make_results.py --checkpoint assets/checkpoints/mv6d_cpu_movingcam.pt
+    OMP_NUM_THREADS=1 python scripts/make_results.py --jobs 2 --checkpoint assets/checkpoints/mv6d_cpu_movingcam.pt
 
 Each evaluation is a plain `mv6d eval` command (printed as it runs, and listed on the page), its
 JSON document and BOP CSV files going to ``--out`` (default ``out/results``, ignored by git).
@@ -19,6 +19,7 @@ import shlex
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -108,6 +109,8 @@ class Args:
     only: tuple[str, ...] = ()
     """Run only these experiments (names: fixcam, wigglecam_nominal, wigglecam_true, fixcam_paired, movingcam,
     camera_noise_2mm, camera_noise_5mm, ..., camera_noise_30mm)."""
+    jobs: int = 1
+    """Evaluations run at once, each a single-threaded process (2 on a 2-core machine halves the time)."""
     summary: Path | None = None
     """Also write the checkpoint's small evaluation JSON here (e.g.
     assets/checkpoints/mv6d_cpu_movingcam.eval.json): the FixCam reports with 1 and 3 views and the
@@ -123,11 +126,30 @@ def eval_command(exp: Experiment, checkpoint: Path, out: Path) -> list[str]:
     ]  # fmt: skip
 
 
+def _run_one(exp: Experiment, args: Args, env: dict[str, str]) -> dict:
+    checkpoint = args.wigglecam_checkpoint if exp.wigglecam_model and args.wigglecam_checkpoint else args.checkpoint
+    cmd = eval_command(exp, checkpoint, args.out)
+    print("$ " + shlex.join(cmd), flush=True)
+    start = time.perf_counter()
+    with (args.out / f"{exp.name}.log").open("w") as log:
+        code = subprocess.run([sys.executable, "-m", "mv6d", *cmd[1:]], cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT).returncode
+    seconds = time.perf_counter() - start
+    print(f"  {exp.name}: exit {code} after {seconds:.0f} s (log {args.out / (exp.name + '.log')})", flush=True)
+    return {"command": shlex.join(cmd), "exit": code, "seconds": round(seconds, 1)}
+
+
 def run_experiments(args: Args) -> None:
+    if args.jobs < 1:
+        raise SystemExit(f"--jobs must be at least 1, got {args.jobs}")
+    unknown = sorted(set(args.only) - {exp.name for exp in EXPERIMENTS})
+    if unknown:
+        raise SystemExit(f"--only: unknown experiment(s) {', '.join(unknown)}; known: {', '.join(e.name for e in EXPERIMENTS)}")
     args.out.mkdir(parents=True, exist_ok=True)
     meta_path = args.out / "meta.json"
     meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+    # One torch thread per evaluation: --jobs evaluations then share the cores without contention.
     env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
+    todo = []
     for exp in EXPERIMENTS:
         if args.only and exp.name not in args.only:
             continue
@@ -135,17 +157,12 @@ def run_experiments(args: Args) -> None:
             print(f"skip {exp.name}: {exp.data} is missing", flush=True)
             meta[exp.name] = {"skipped": f"{exp.data} is missing"}
             continue
-        checkpoint = args.wigglecam_checkpoint if exp.wigglecam_model and args.wigglecam_checkpoint else args.checkpoint
-        cmd = eval_command(exp, checkpoint, args.out)
-        print("$ " + shlex.join(cmd), flush=True)
-        start = time.perf_counter()
-        log = (args.out / f"{exp.name}.log").open("w")
-        code = subprocess.run([sys.executable, "-m", "mv6d", *cmd[1:]], cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT).returncode
-        log.close()
-        seconds = time.perf_counter() - start
-        print(f"  exit {code} after {seconds:.0f} s (log {args.out / (exp.name + '.log')})", flush=True)
-        meta[exp.name] = {"command": shlex.join(cmd), "exit": code, "seconds": round(seconds, 1)}
-        meta_path.write_text(json.dumps(meta, indent=1) + "\n")
+        todo.append(exp)
+    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+        futures = {pool.submit(_run_one, exp, args, env): exp for exp in todo}
+        for future in as_completed(futures):
+            meta[futures[future].name] = future.result()
+            meta_path.write_text(json.dumps(meta, indent=1) + "\n")
 
 
 # -- rendering ----------------------------------------------------------------------------------
@@ -370,7 +387,7 @@ def render(args: Args) -> Path:
     wiggle_ckpts = sorted({d["checkpoint"] for n, d in docs.items() if n in wiggle_names} - set(main_ckpts))
     checkpoints = main_ckpts or wiggle_ckpts
     step, planned = _training_progress(Path(checkpoints[0]))
-    regenerate = "OMP_NUM_THREADS=1 python scripts/make_results.py --checkpoint " + " ".join(checkpoints)
+    regenerate = "OMP_NUM_THREADS=1 python scripts/make_results.py --jobs 2 --checkpoint " + " ".join(checkpoints)
     if wiggle_ckpts and main_ckpts:
         regenerate += " --wigglecam-checkpoint " + " ".join(wiggle_ckpts)
 

@@ -12,6 +12,7 @@ import json
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 
 from mv6d.model.network import MV6DNet
@@ -102,3 +103,34 @@ def test_camera_error_sweep_section(doc, tmp_path):  # noqa: F811
     assert "loses at most 2 points up to 5 mm" in page
     assert "mv6d is ahead of both pvn3d and cosypose at 0 mm, 2 mm, 5 mm (by more than two standard errors" in page
     assert "and not at 10 mm, 20 mm, 30 mm." in page
+
+
+def test_experiments_run_in_parallel_jobs(data, tmp_path):  # noqa: F811
+    """--jobs 2 runs the real `mv6d eval` commands two at a time; each one's JSON, log and meta entry land."""
+    mr = _make_results()
+    root, _ = data
+    ckpt = _checkpoint(tmp_path / "main.pt", 3)
+    mr.EXPERIMENTS = (
+        mr.Experiment("one_view", "1 view", str(root), "all", "1", "true", "mv6d"),
+        mr.Experiment("two_views", "2 views", str(root), "all", "2", "true", "mv6d,pvn3d"),
+        mr.Experiment("absent", "missing data", str(tmp_path / "nothing"), "all", "3", "true"),
+    )
+    out = tmp_path / "out"
+    mr.run_experiments(mr.Args(checkpoint=ckpt, out=out, jobs=2))
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["absent"] == {"skipped": f"{tmp_path / 'nothing'} is missing"}
+    for name, runs in (("one_view", {("mv6d", 1)}), ("two_views", {("mv6d", 2), ("pvn3d", 2)})):
+        assert meta[name]["exit"] == 0, (out / f"{name}.log").read_text()
+        assert meta[name]["command"].startswith(f"mv6d eval --checkpoint {ckpt} --data {root}")
+        assert meta[name]["seconds"] > 0
+        document = json.loads((out / f"{name}.json").read_text())
+        assert {(r["method"], r["views"]) for r in document["runs"]} == runs
+
+
+def test_run_experiments_rejects_bad_arguments(tmp_path):
+    mr = _make_results()
+    with pytest.raises(SystemExit, match="--jobs must be at least 1, got 0"):
+        mr.run_experiments(mr.Args(out=tmp_path, jobs=0))
+    with pytest.raises(SystemExit, match="unknown experiment.*fixcan.*known: fixcam"):
+        mr.run_experiments(mr.Args(out=tmp_path, only=("fixcan",)))
+    assert not (tmp_path / "meta.json").exists()
