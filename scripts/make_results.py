@@ -353,6 +353,24 @@ def _object_refiner_text(ckpt: dict) -> str:
     )
 
 
+def _inference_text(docs: dict[str, dict]) -> str:
+    """The bullet on the inference settings the evaluations ran with (stored in every JSON document)."""
+    import dataclasses
+
+    from mv6d.inference import InferenceConfig
+
+    settings = [d.get("inference") for d in docs.values()]
+    if None in settings or len({json.dumps(x, sort_keys=True) for x in settings}) != 1:
+        return "- The evaluations below ran with different inference settings: see each JSON document's `inference`.\n"
+    inf = settings[0]
+    which = "the defaults" if inf == dataclasses.asdict(InferenceConfig()) else "NOT the current defaults"
+    return (
+        f"- Inference settings: {which} of `mv6d.inference.InferenceConfig` in every evaluation (each JSON "
+        f"document lists them under `inference`): mean-shift bandwidth {inf['bandwidth_m'] * 100:g} cm, "
+        f"{inf['object_net_passes']} object-network passes per object, {inf['object_refine_steps']} refiner steps.\n"
+    )
+
+
 def _wigglecam_model_text(checkpoint: Path) -> str:
     """The bullet on the WiggleCam tables' own checkpoint, read off its stored training config."""
     ckpt = _load_checkpoint(checkpoint)
@@ -405,6 +423,7 @@ def render(args: Args) -> Path:
         f"step {step:,} of {planned:,} of its last stage.{_object_net_text(Path(checkpoints[0]))} The paper's "
         "network is the full-size one trained on 8,333 scenes per dataset on GPUs.\n",
         *([_wigglecam_model_text(Path(wiggle_ckpts[0]))] if wiggle_ckpts and main_ckpts else []),
+        _inference_text(docs),
         "- **pvn3d** is not a separately trained PVN3D: it is the same checkpoint run on the reference view "
         "alone (the MovingCam model was trained with 1..4 views, so it is a single-view model too, as the "
         "paper's Table III shows for its own MovingCam model).\n",

@@ -15,14 +15,16 @@
 # machine at the same time.
 #
 # Measured result, FixCam, 160 test scenes, 3 views, ADD-S / ADD(-S) AUC (issue 4's targets:
-# 90 / 80), two trainings of this schedule:
-#   with the default inference settings:                     91.8 / 79.5 and 92.4 / 80.2;
-#   with 3 object-network passes and 6 refiner steps
-#   (chosen on 60 fresh FixCam scenes that are in no table):  91.8 / 80.2 and 92.5 / 80.3:
-#     mv6d eval --checkpoint RUN/model.pt --data data/mv-ycb-fixcam --views 3 --method mv6d \
-#         --object-net-passes 3 --object-refine-steps 6
+# 90 / 80), two trainings of this schedule, measured with
+#     mv6d eval --checkpoint RUN/model.pt --data data/mv-ycb-fixcam --views 3 --method mv6d
+#   with the default inference settings (3 object-network passes, 6 refiner steps, chosen on
+#   60 fresh FixCam scenes that are in no table):            91.8 / 80.2 and 92.5 / 80.3;
+#   with the earlier defaults (2 passes, 4 steps):           91.8 / 79.5 and 92.4 / 80.2.
+# These are on the test scenes an earlier machine generated; the shipped checkpoint scores
+# 0.6 ADD(-S) lower on the same ids generated again on a later machine (docs/experiments.md,
+# "Twelfth session"), so measure again on the data you generate.
 # The shipped checkpoint's longer schedule (about 5 h: assets/checkpoints/README.md) gives
-# 94.1 / 83.6 (94.3 / 83.9 with those settings). The point-wise segmentation is what short
+# 93.9 / 83.3 (docs/results.md). The point-wise segmentation is what short
 # schedules lack (like-coloured objects are confused): 1,500 full steps instead of 5,000 gave
 # 88.4 / 73.6.
 #

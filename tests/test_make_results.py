@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from mv6d.inference import InferenceConfig
 from mv6d.model.network import MV6DNet
 from mv6d.train.checkpoint import save_checkpoint
 from test_eval_runner import data, doc  # noqa: F401  (fixtures)
@@ -64,6 +65,10 @@ def test_results_page_from_eval_documents(doc, tmp_path):  # noqa: F811
     assert "| uniformly random rotation |" in page and "--wigglecam-checkpoint" not in page
     assert "the checkpoint was trained with true poses only" in page
     assert (tmp_path / "docs1" / "results_fixcam_adds.png").is_file()
+    defaults = InferenceConfig()
+    assert (f"Inference settings: the defaults of `mv6d.inference.InferenceConfig` in every evaluation" in page
+            and f"{defaults.object_net_passes} object-network passes per object, "
+                f"{defaults.object_refine_steps} refiner steps" in page)  # fmt: skip
 
     _write(tmp_path / "two", doc, main, wiggle)
     page = mr.render(mr.Args(out=tmp_path / "two", docs=tmp_path / "docs2", skip_eval=True)).read_text()
@@ -71,6 +76,13 @@ def test_results_page_from_eval_documents(doc, tmp_path):  # noqa: F811
     assert f"use `{wiggle}`" in page and "5 steps on `data/w` (1, 3 views, nominal camera poses given)" in page
     assert "mixes the moved cameras with the change of model" in page
     assert "the checkpoint was trained with true poses only" not in page
+
+    # one evaluation with other settings: the page says they differ instead of naming one set
+    other = json.loads((tmp_path / "two" / "movingcam.json").read_text())
+    other["inference"] = {**other["inference"], "object_refine_steps": 0}
+    (tmp_path / "two" / "movingcam.json").write_text(json.dumps(other))
+    page = mr.render(mr.Args(out=tmp_path / "two", docs=tmp_path / "docs3", skip_eval=True)).read_text()
+    assert "ran with different inference settings" in page and "Inference settings: the defaults" not in page
 
 
 def _with_auc(doc: dict, values: dict[str, float]) -> dict:
