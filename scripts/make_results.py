@@ -20,7 +20,7 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import tyro
@@ -355,15 +355,13 @@ def _object_refiner_text(ckpt: dict) -> str:
 
 def _inference_text(docs: dict[str, dict]) -> str:
     """The bullet on the inference settings the evaluations ran with (stored in every JSON document)."""
-    import dataclasses
-
     from mv6d.inference import InferenceConfig
 
     settings = [d.get("inference") for d in docs.values()]
     if None in settings or len({json.dumps(x, sort_keys=True) for x in settings}) != 1:
         return "- The evaluations below ran with different inference settings: see each JSON document's `inference`.\n"
     inf = settings[0]
-    which = "the defaults" if inf == dataclasses.asdict(InferenceConfig()) else "NOT the current defaults"
+    which = "the defaults" if inf == asdict(InferenceConfig()) else "NOT the current defaults"
     return (
         f"- Inference settings: {which} of `mv6d.inference.InferenceConfig` in every evaluation (each JSON "
         f"document lists them under `inference`): mean-shift bandwidth {inf['bandwidth_m'] * 100:g} cm, "
