@@ -22,8 +22,9 @@
 #   with the earlier defaults (2 passes, 4 steps):           91.8 / 79.5 and 92.4 / 80.2.
 # These are on the test scenes an earlier machine generated; the shipped checkpoint scores
 # 0.6 ADD(-S) lower on the same ids generated again on a later machine (docs/experiments.md,
-# "Twelfth session"). A third training on data generated there scored 91.5 / 79.8 (about
-# 2 h 27 min on that machine; "Thirteenth session"): the schedule sits at the 80 target.
+# "Twelfth session"). A third training on data generated there scored 91.5 / 79.8 (79.6 ± 0.4
+# over 360 FixCam scenes; about 2 h 27 min on that machine; "Thirteenth session"): the schedule
+# sits at the 80 target, not above it.
 # The shipped checkpoint's longer schedule (about 5 h: assets/checkpoints/README.md) gives
 # 93.9 / 83.3 (docs/results.md). The point-wise segmentation is what short
 # schedules lack (like-coloured objects are confused): 1,500 full steps instead of 5,000 gave
