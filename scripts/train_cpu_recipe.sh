@@ -24,7 +24,7 @@
 # 0.6 ADD(-S) lower on the same ids generated again on a later machine (docs/experiments.md,
 # "Twelfth session"). A third training on data generated there scored 91.5 / 79.8 (79.6 ± 0.4
 # over 360 FixCam scenes; about 2 h 27 min on that machine; "Thirteenth session"): the schedule
-# sits at the 80 target, not above it.
+# lands just below the 80 target, not above it.
 # The shipped checkpoint's longer schedule (about 5 h: assets/checkpoints/README.md) gives
 # 93.9 / 83.3 (docs/results.md). The point-wise segmentation is what short
 # schedules lack (like-coloured objects are confused): 1,500 full steps instead of 5,000 gave
