@@ -173,17 +173,21 @@ def test_network_is_invariant_to_point_order_and_repeated_points():
         net(xyz, feats[..., :3], cls)
 
 
-def test_training_lowers_the_vote_error(sample):
+@pytest.mark.parametrize("amp", ["none", "bf16"])
+def test_training_lowers_the_vote_error(sample, amp):
     radii = {s.obj_id: _radius(s) for s in SHAPES}
     crops = crops_of_sample(sample, radii)
     torch.manual_seed(0)
     net = ObjectKeypointNet(SMALL)
     before = evaluate_object_net(net, crops, KEYPOINTS, jitter=None)
-    rows = train_object_net(net, crops, ObjectTrainConfig(epochs=150, batch_size=8, lr=3e-3), jitter=None, progress=False)
+    rows = train_object_net(net, crops, ObjectTrainConfig(epochs=150, batch_size=8, lr=3e-3, amp=amp), jitter=None, progress=False)
     after = evaluate_object_net(net, crops, KEYPOINTS, jitter=None)
     assert len(rows) == 150 and rows[-1]["loss_mm"] < 0.3 * rows[0]["loss_mm"]
     assert after["l1_mm"] < 0.3 * before["l1_mm"]
     assert after["centre_median_mm"] < 0.5 * before["centre_median_mm"]
+    assert {p.dtype for p in net.parameters()} == {torch.float32}  # bf16 only inside the products
+    with pytest.raises(ValueError, match="ObjectTrainConfig.amp must be 'none' or 'bf16', got 'fp16'"):
+        ObjectTrainConfig(amp="fp16")
 
 
 class OracleObjectNet(ObjectKeypointNet):

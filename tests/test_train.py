@@ -491,3 +491,20 @@ def test_overfits_two_scenes(tmp_path, tiny_presets, monkeypatch):
     add_mm = {(r.scene_id, r.obj_id): round(r.errors.add_m * 1e3, 1) for r in results}
     assert max(add_mm.values()) < 10.0, add_mm
     assert report.all.adds_or_add_below_pct == 100.0
+
+
+def test_bf16_autocast_trains_on_the_cpu(three_view_data, tmp_path, tiny_presets):
+    base = dataclasses.replace(_resume_config(three_view_data, tmp_path / "fp32"), steps=3, eval_every=0)
+    train(base)
+    bf16 = dataclasses.replace(base, out=tmp_path / "bf16", amp="bf16")
+    train(bf16)
+    plain, mixed = _metrics(base.out), _metrics(bf16.out)
+    assert [r["step"] for r in mixed] == [1, 2, 3]
+    # the same batches and initial weights: bf16 products round differently, but only a little
+    first_plain, first_mixed = plain[0]["total"], mixed[0]["total"]
+    assert first_mixed != first_plain and math.isclose(first_mixed, first_plain, rel_tol=0.05), (first_plain, first_mixed)
+    assert all(math.isfinite(r["total"]) for r in mixed)
+    stored = load_checkpoint(bf16.out / CHECKPOINT_NAME)["model"].values()
+    assert {v.dtype for v in stored if v.is_floating_point()} == {torch.float32}  # float32 weights
+    with pytest.raises(ValueError, match="amp='fp16' needs CUDA; on the CPU use 'bf16'"):
+        train(dataclasses.replace(base, out=tmp_path / "fp16", amp="fp16", device="cpu"))

@@ -83,7 +83,7 @@ def train(
         seed: Seed of the weights, the batch order and the samples' random draws.
         init_from: Start from this checkpoint's weights (fine-tuning; a fresh optimiser, schedule
             and step count). Its network must be the --config preset.
-        amp: Mixed precision on CUDA: none, bf16 or fp16 (ignored on the CPU).
+        amp: Mixed precision: none, bf16 (CUDA or CPU) or fp16 (CUDA only).
         device: auto (CUDA where available), cpu, cuda or cuda:N.
         progress: Show a progress bar.
 

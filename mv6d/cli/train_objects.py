@@ -4,6 +4,7 @@ point-wise checkpoint."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 
 def train_objects(
@@ -25,6 +26,7 @@ def train_objects(
     keep_min: float = 0.7,
     leak_max: float = 0.15,
     cut_prob: float = 0.0,
+    amp: Literal["none", "bf16"] = "none",
     progress: bool = True,
 ) -> int:
     """Train an object keypoint network (``mv6d.model.object_keypoints``) on ground-truth crops
@@ -60,6 +62,7 @@ def train_objects(
         leak_max: Crop jitter: add surrounding points up to this share of the crop.
         cut_prob: Crop jitter: probability that a crop loses every point on one side of a random
             plane (up to half of them), as a weak segmentation gives a face to another class.
+        amp: ``bf16``: train under CPU bfloat16 autocast (faster where the CPU has native bf16).
         progress: Show progress bars.
     """
     import json
@@ -86,7 +89,7 @@ def train_objects(
 
     try:
         base_model, cfg = load_model(checkpoint)
-        train_cfg = ObjectTrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed)
+        train_cfg = ObjectTrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, amp=amp)
         jitter = CropJitter(keep_min=keep_min, leak_max=leak_max, cut_prob=cut_prob)
         split = load_split_json(data)
         if not split["train"]:

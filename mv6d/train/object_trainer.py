@@ -19,12 +19,14 @@ It is evaluated behind the object network, as inference runs it.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
@@ -61,6 +63,9 @@ class ObjectTrainConfig:
     refine_centre_sigma_m: float = 0.006
     """Refiner training: standard deviation of each coordinate of the estimate's centre error
     (the object network leaves a median 6 mm in 3D)."""
+    amp: Literal["none", "bf16"] = "none"
+    """``"bf16"``: the network's forward under CPU autocast (bfloat16 matrix products; the weights,
+    the optimiser and the loss stay float32). Faster where the CPU has native bf16."""
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_size"):
@@ -69,6 +74,8 @@ class ObjectTrainConfig:
                 raise ValueError(f"ObjectTrainConfig.{name} must be an int >= 1, got {value!r}")
         if not (self.lr > 0 and self.weight_decay >= 0):
             raise ValueError(f"ObjectTrainConfig needs lr > 0 and weight_decay >= 0, got {self.lr}, {self.weight_decay}")
+        if self.amp not in ("none", "bf16"):
+            raise ValueError(f"ObjectTrainConfig.amp must be 'none' or 'bf16', got {self.amp!r}")
         if not (self.refine_sigma_deg >= 0 and self.refine_centre_sigma_m >= 0):
             raise ValueError(
                 "ObjectTrainConfig needs refine_sigma_deg >= 0 and refine_centre_sigma_m >= 0, got "
@@ -228,6 +235,7 @@ def train_object_net(
     steps_per_epoch = math.ceil(len(train) / cfg.batch_size)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs * steps_per_epoch, eta_min=cfg.lr * 0.01)
     P = net.cfg.num_points
+    autocast = torch.autocast("cpu", dtype=torch.bfloat16) if cfg.amp == "bf16" else contextlib.nullcontext()
     rows = []
     net.train()
     for epoch in range(cfg.epochs):
@@ -244,7 +252,9 @@ def train_object_net(
                 R, c = _estimate_like(rotations[ids], keypoints[:, -1].numpy(), cfg, rng)
                 xyz, feats = to_pose_frame(xyz, feats, R, c)
                 targets = ((keypoints - c[:, None, :]) @ R)[:, None] - xyz[:, :, None, :]
-            loss = (net(xyz, feats, cls) - targets).abs().mean()
+            with autocast:
+                votes = net(xyz, feats, cls)
+            loss = (votes.float() - targets).abs().mean()
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

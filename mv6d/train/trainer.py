@@ -162,7 +162,9 @@ class TrainConfig:
     schedule and the step start afresh. Its model config must equal the preset's. None: random
     initial weights (seeded)."""
     amp: Literal["none", "bf16", "fp16"] = "none"
-    """Mixed precision on CUDA (autocast; fp16 with a gradient scaler); ignored on the CPU."""
+    """Mixed precision (autocast): bf16 on CUDA or the CPU (about a quarter off a CPU step where the
+    CPU has native bf16, e.g. AVX512-BF16; see docs/experiments.md), fp16 on CUDA only (with a
+    gradient scaler). The weights, the optimiser and the loss stay float32."""
     device: str = "auto"
     """``"auto"`` (CUDA where available), ``"cpu"``, ``"cuda"`` or ``"cuda:N"``."""
     progress: bool = True
@@ -402,9 +404,14 @@ def _seed_everything(seed: int) -> None:
 
 
 def _autocast(device: torch.device, amp: str) -> contextlib.AbstractContextManager:
-    if device.type != "cuda" or amp == "none":
+    """The autocast context of ``TrainConfig.amp`` on ``device`` (a null context for ``"none"``)."""
+    if amp == "none":
         return contextlib.nullcontext()
-    return torch.autocast(device_type="cuda", dtype=torch.bfloat16 if amp == "bf16" else torch.float16)
+    if device.type == "cpu" and amp != "bf16":
+        raise ValueError(f"TrainConfig.amp={amp!r} needs CUDA; on the CPU use 'bf16' or 'none'")
+    if device.type == "cpu" and not torch.backends.mkldnn.is_available():
+        raise ValueError("TrainConfig.amp='bf16' on the CPU needs PyTorch built with oneDNN (mkldnn)")
+    return torch.autocast(device_type=device.type, dtype=torch.bfloat16 if amp == "bf16" else torch.float16)
 
 
 def _check_resumable(stored: Mapping[str, Any], current: TrainConfig, path: Path) -> None:
