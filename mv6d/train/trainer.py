@@ -162,9 +162,10 @@ class TrainConfig:
     schedule and the step start afresh. Its model config must equal the preset's. None: random
     initial weights (seeded)."""
     amp: Literal["none", "bf16", "fp16"] = "none"
-    """Mixed precision (autocast): bf16 on CUDA or the CPU (about a quarter off a CPU step where the
-    CPU has native bf16, e.g. AVX512-BF16; see docs/experiments.md), fp16 on CUDA only (with a
-    gradient scaler). The weights, the optimiser and the loss stay float32."""
+    """Mixed precision (autocast): bf16 on CUDA or the CPU, fp16 on CUDA only (with a gradient
+    scaler). The weights, the optimiser and the loss stay float32. On a CPU with native bf16
+    (AVX512-BF16) a point-wise step of the ``cpu`` preset runs about 15% faster (docs/experiments.md,
+    fourteenth session); on one without, bf16 is emulated and slower."""
     device: str = "auto"
     """``"auto"`` (CUDA where available), ``"cpu"``, ``"cuda"`` or ``"cuda:N"``."""
     progress: bool = True
