@@ -43,6 +43,12 @@ export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1} OMP_WAIT_POLICY=PASSIVE
 mkdir -p "$run"
 
 resume_flag() { if [ -f "$1/latest.pt" ]; then echo --resume; fi; }
+# bf16 autocast for the point-wise and object stages where the CPU computes bf16 natively (it is
+# emulated, and slower, elsewhere); the same accuracy as float32 ("Fourteenth session"). AMP=none
+# or AMP=bf16 overrides the choice.
+if [ -z "${AMP:-}" ]; then
+    if grep -qw -e avx512_bf16 -e amx_bf16 /proc/cpuinfo 2>/dev/null; then AMP=bf16; else AMP=none; fi
+fi
 
 cnn="$run/cnn"
 mv6d train --config cpu --data "$data" --out "$cnn" --steps 2000 --base-lr 5e-5 --max-lr 1e-3 \
@@ -52,16 +58,16 @@ mv6d train --config cpu --data "$data" --out "$cnn" --steps 2000 --base-lr 5e-5 
 point="$run/pointwise"
 mv6d train --config cpu --data "$data" --out "$point" --init-from "$cnn/latest.pt" --steps 5000 \
     --base-lr 5e-5 --max-lr 1e-3 --cycle-steps 5000 --keypoint-weight 0 --image-seg-weight 1 \
-    --class-balance 0.5 --eval-every 0 --checkpoint-every 250 --num-workers 1 $(resume_flag "$point")
+    --class-balance 0.5 --eval-every 0 --checkpoint-every 250 --num-workers 1 --amp "$AMP" $(resume_flag "$point")
 
 mv6d train-objects --checkpoint "$point/latest.pt" --data "$data" --out "$run/objects" \
-    --scenes 449 --epochs 30 --eval-every 3 --threads 2 --workers 2
+    --scenes 449 --epochs 30 --eval-every 3 --threads 2 --workers 2 --amp "$AMP"
 
 mkdir -p "$run/refiner"
 # the refiner's crops start from the object network's (its cache is extended, not rebuilt)
 [ -f "$run/refiner/crops_train.npz" ] || cp "$run/objects/crops_train.npz" "$run/objects/crops_test.npz" "$run/refiner/"
 mv6d train-objects --checkpoint "$run/objects/checkpoint.pt" --data "$data" --out "$run/refiner" \
-    --refiner --epochs 10 --eval-every 2 --threads 2 --workers 2
+    --refiner --epochs 10 --eval-every 2 --threads 2 --workers 2 --amp "$AMP"
 
 cp "$run/refiner/checkpoint.pt" "$run/model.pt"
 echo "checkpoint: $run/model.pt"

@@ -506,5 +506,8 @@ def test_bf16_autocast_trains_on_the_cpu(three_view_data, tmp_path, tiny_presets
     assert all(math.isfinite(r["total"]) for r in mixed)
     stored = load_checkpoint(bf16.out / CHECKPOINT_NAME)["model"].values()
     assert {v.dtype for v in stored if v.is_floating_point()} == {torch.float32}  # float32 weights
+    # a float32 run may go on under bf16 (precision is not part of the run's state)
+    train(dataclasses.replace(base, steps=5, amp="bf16"), resume=True)
+    assert [r["step"] for r in _metrics(base.out)] == [1, 2, 3, 4, 5]
     with pytest.raises(ValueError, match="amp='fp16' needs CUDA; on the CPU use 'bf16'"):
         train(dataclasses.replace(base, out=tmp_path / "fp16", amp="fp16", device="cpu"))

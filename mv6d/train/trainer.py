@@ -217,9 +217,10 @@ class TrainConfig:
             raise ValueError("TrainConfig.image_only trains the image-segmentation loss alone: it needs loss.image_seg_weight > 0")
 
 
+# ``amp`` goes with ``device`` (fp16 is CUDA-only): precision changes the arithmetic, not the state.
 RESUME_MAY_CHANGE: tuple[str, ...] = (
     "data", "out", "models_dir", "steps", "eval_every", "eval_scenes", "eval_split", "checkpoint_every", "log_every",
-    "num_workers", "device", "progress", "inference", "init_from",
+    "num_workers", "device", "amp", "progress", "inference", "init_from",
 )  # fmt: skip
 """TrainConfig fields a resumed run may change; any other difference is refused (it would not
 continue the same run)."""
