@@ -25,6 +25,8 @@
 # "Twelfth session"). A third training on data generated there scored 91.5 / 79.8 (79.6 ± 0.4
 # over 360 FixCam scenes; about 2 h 27 min on that machine; "Thirteenth session"): the schedule
 # lands just below the 80 target, not above it.
+# bf16 autocast for steps 1b, 2 and 3 (below; "Fourteenth session"): the same accuracy (91.5 / 79.8
+# over 360 FixCam scenes against 91.6 / 79.6), about 23 min less (1b -19%, 2 -7%, 3 -35% per step).
 # The shipped checkpoint's longer schedule (about 5 h: assets/checkpoints/README.md) gives
 # 93.9 / 83.3 (docs/results.md). The point-wise segmentation is what short
 # schedules lack (like-coloured objects are confused): 1,500 full steps instead of 5,000 gave
