@@ -164,7 +164,7 @@ class TrainConfig:
     amp: Literal["none", "bf16", "fp16"] = "none"
     """Mixed precision (autocast): bf16 on CUDA or the CPU, fp16 on CUDA only (with a gradient
     scaler). The weights, the optimiser and the loss stay float32. On a CPU with native bf16
-    (AVX512-BF16) a point-wise step of the ``cpu`` preset runs about 15% faster (docs/experiments.md,
+    (AVX512-BF16) a training step of the ``cpu`` preset takes about 19% less time (docs/experiments.md,
     fourteenth session); on one without, bf16 is emulated and slower."""
     device: str = "auto"
     """``"auto"`` (CUDA where available), ``"cpu"``, ``"cuda"`` or ``"cuda:N"``."""
