@@ -411,8 +411,6 @@ def _autocast(device: torch.device, amp: str) -> contextlib.AbstractContextManag
         return contextlib.nullcontext()
     if device.type == "cpu" and amp != "bf16":
         raise ValueError(f"TrainConfig.amp={amp!r} needs CUDA; on the CPU use 'bf16' or 'none'")
-    if device.type == "cpu" and not torch.backends.mkldnn.is_available():
-        raise ValueError("TrainConfig.amp='bf16' on the CPU needs PyTorch built with oneDNN (mkldnn)")
     return torch.autocast(device_type=device.type, dtype=torch.bfloat16 if amp == "bf16" else torch.float16)
 
 
