@@ -182,26 +182,10 @@ def _fmt(x: float | None) -> str:
 
 def _paired_bootstrap_se(run_a: dict, run_b: dict, key: str = "add_or_adds_m", rounds: int = 500) -> float:
     """Standard error of AUC(run_b) - AUC(run_a) by resampling SCENES (both runs on the same scenes)."""
-    import numpy as np
+    from mv6d.eval.compare import compare_models, run_errors_by_scene
 
-    from mv6d.metrics import auc
-
-    def by_scene(run: dict) -> dict[int, list[float]]:
-        out: dict[int, list[float]] = {}
-        for o in run["objects"]:
-            out.setdefault(o["scene_id"], []).append(np.inf if o[key] is None else o[key])
-        return out
-
-    a, b = by_scene(run_a), by_scene(run_b)
-    ids = sorted(set(a) & set(b))
-    rng = np.random.default_rng(0)
-    diffs = []
-    for _ in range(rounds):
-        pick = rng.choice(ids, size=len(ids), replace=True)
-        da = np.concatenate([a[i] for i in pick])
-        db = np.concatenate([b[i] for i in pick])
-        diffs.append(auc(db) - auc(da))
-    return float(np.std(diffs))
+    models = {"a": run_errors_by_scene(run_a, key), "b": run_errors_by_scene(run_b, key)}
+    return compare_models(models, rounds=rounds)[0][1].diff_se
 
 
 def _side_by_side(doc: dict, paper: dict[str, tuple[float, ...]]) -> str:

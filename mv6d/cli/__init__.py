@@ -10,6 +10,7 @@ from typing import Callable
 
 import tyro
 
+from mv6d.cli.compare import compare
 from mv6d.cli.doctor import doctor
 from mv6d.cli.eval import eval_checkpoint
 from mv6d.cli.generate import generate
@@ -19,6 +20,7 @@ from mv6d.cli.train import train
 from mv6d.cli.train_objects import train_objects
 
 SUBCOMMANDS: dict[str, Callable[..., object]] = {
+    "compare": compare,
     "doctor": doctor,
     "eval": eval_checkpoint,
     "generate": generate,

@@ -6,6 +6,8 @@
 - ``cosypose``: the candidate matching, the robust object-level refinement and the camera-pose
   estimation from matched objects.
 - ``runner``: scenes x methods x view counts -> the eval JSON document.
+- ``compare``: AUCs of several models pooled over eval documents, with scene-bootstrap errors
+  (``mv6d compare``).
 - ``report``: Markdown tables in the paper's layouts; ``plots``: accuracy-threshold curves;
   ``bop_csv``: the BOP results format.
 """
