@@ -26,7 +26,10 @@
 # over 360 FixCam scenes; about 2 h 27 min on that machine; "Thirteenth session"): the schedule
 # lands just below the 80 target, not above it.
 # bf16 autocast for steps 1b, 2 and 3 (below; "Fourteenth session"): the same accuracy (91.5 / 79.8
-# over 360 FixCam scenes against 91.6 / 79.6), about 23 min less (1b -19%, 2 -7%, 3 -35% per step).
+# over 360 FixCam scenes against 91.6 / 79.6) in about 1 h 50 min-1 h 56 min on the thirteenth
+# session's machine (same-day A/Bs, "Fifteenth session": a 1b step -19 to -28%, an epoch of 2 -34%
+# and of 3 -30%); 2 h 10 min on a slower machine where float32 took about 2 h 53 min. 5,800
+# steps in 1b instead of 5,000 gave +0.1 ADD(-S), so the schedule keeps 5,000.
 # The shipped checkpoint's longer schedule (about 5 h: assets/checkpoints/README.md) gives
 # 93.9 / 83.3 (docs/results.md). The point-wise segmentation is what short
 # schedules lack (like-coloured objects are confused): 1,500 full steps instead of 5,000 gave
