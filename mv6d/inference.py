@@ -109,20 +109,7 @@ class InferenceConfig:
     ``object_net_passes`` gave +0.3 ADD(-S) AUC over 4 steps with 2 passes for the shipped
     checkpoint and +1.0 for a two-hour one, for 17 ms more at 3 views."""
 
-    shared_centre_m: float = 0.0
-    """Two classes whose voted centres lie closer than this (metres) found one object: it goes
-    to the class with more centre votes within ``bandwidth_m`` of it, and the other class
-    drops its votes within its refinement radius there and votes again among the rest (reported
-    missing when none is left). 0 turns this off. Meant for like-coloured classes that the
-    segmentation mixes up: in a two-hour model's FixCam failures, most gross misplacements put
-    007_tuna_fish_can on 010_potted_meat_can or the reverse (docs/experiments.md, "Fifteenth
-    session")."""
-
     def __post_init__(self) -> None:
-        if isinstance(self.shared_centre_m, bool) or not isinstance(self.shared_centre_m, (int, float)) or not (
-            math.isfinite(self.shared_centre_m) and self.shared_centre_m >= 0
-        ):
-            raise ValueError(f"InferenceConfig.shared_centre_m must be a finite number >= 0, got {self.shared_centre_m!r}")
         for name in ("bandwidth_m", "refine_radius_factor"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
@@ -295,45 +282,6 @@ def _empty_object(obj_id: int, point_mask: np.ndarray, centre_votes: np.ndarray,
     )
 
 
-def _separate_shared_centres(
-    modes: dict[int, torch.Tensor],
-    voting: dict[int, torch.Tensor],
-    centre_votes: torch.Tensor,
-    radii: Mapping[int, float],
-    cfg: InferenceConfig,
-) -> dict[int, str]:
-    """Give each object found at two classes' centres to one class (``InferenceConfig.shared_centre_m``).
-
-    ``modes`` (obj_id -> (3,) centre) and ``voting`` (obj_id -> point indices that vote) are
-    updated in place for the classes that vote again.
-
-    Returns:
-        obj_id -> name of the class that kept the object, for the classes left with no votes.
-    """
-    lost: dict[int, str] = {}
-    for _ in range(2 * len(modes)):  # each round removes votes of one class; a few rounds suffice
-        ids = [o for o in modes if o not in lost]
-        pair = next(
-            ((a, b) for i, a in enumerate(ids) for b in ids[i + 1 :]
-             if float((modes[a] - modes[b]).norm()) < cfg.shared_centre_m),
-            None,
-        )  # fmt: skip
-        if pair is None:
-            break
-        support = {
-            o: int(((centre_votes[voting[o]] - modes[o]).norm(dim=-1) <= cfg.bandwidth_m).sum()) for o in pair
-        }
-        keeper, loser = pair if support[pair[0]] >= support[pair[1]] else pair[::-1]
-        dist = (centre_votes[voting[loser]] - modes[loser]).norm(dim=-1)
-        voting[loser] = voting[loser][dist > cfg.refine_radius_factor * radii[loser]]
-        if voting[loser].numel() == 0:
-            lost[loser] = f"obj_id {keeper}"
-            continue
-        result = mean_shift(centre_votes[voting[loser]], bandwidth=cfg.bandwidth_m, max_iter=cfg.max_iter)
-        modes[loser] = result.modes[0]
-    return lost
-
-
 # -- the pipeline -------------------------------------------------------------------------------
 
 
@@ -452,20 +400,10 @@ def poses_from_predictions(
         sets = [centre_votes[indices[o]] for o in voted]
         votes, vmask = _pack(sets)
         result = mean_shift(votes, vmask, bandwidth=cfg.bandwidth_m, max_iter=cfg.max_iter)
-        modes = {obj_id: result.modes[i] for i, obj_id in enumerate(voted)}
-        if cfg.shared_centre_m > 0:
-            voting = {o: indices[o] for o in voted}
-            lost = _separate_shared_centres(modes, voting, centre_votes, radii, cfg)
-            for obj_id, other in lost.items():
-                votes_np = centre_votes[indices[obj_id]].cpu().numpy().astype(np.float64)
-                objects[obj_id] = _empty_object(obj_id, masks[obj_id], votes_np, f"its points lie on the object found as {other}")
-            voted = [o for o in voted if o not in lost]
-        else:
-            voting = indices
-        for obj_id in voted:
-            centre = modes[obj_id]
-            dist = (centre_votes[voting[obj_id]] - centre).norm(dim=-1)
-            refined_idx[obj_id] = voting[obj_id][dist <= cfg.refine_radius_factor * radii[obj_id]]
+        for i, obj_id in enumerate(voted):
+            centre = result.modes[i]
+            dist = (sets[i] - centre).norm(dim=-1)
+            refined_idx[obj_id] = indices[obj_id][dist <= cfg.refine_radius_factor * radii[obj_id]]
             centres[obj_id] = centre.cpu().numpy().astype(np.float64)
     t_centre = now()
     timings["centre_voting"] = t_centre - t_seg

@@ -454,38 +454,3 @@ def test_bad_inputs_are_rejected():
     ):
         with pytest.raises(ValueError, match=f"InferenceConfig.{name} must be"):
             InferenceConfig(**kwargs)
-
-
-def _mislabel(preds, scene: Scene, intruder: int, host: int, moved: int, kept: int):
-    """Predictions where ``moved`` points of object ``host`` carry object ``intruder``'s label and
-    only ``kept`` of the intruder's own points keep it (the others become background)."""
-    labels = preds[0].copy()
-    own = np.flatnonzero(scene.instance == intruder)
-    labels[own[kept:]] = 0
-    labels[np.flatnonzero(scene.instance == host)[:moved]] = label_of_obj_id(OBJECTS[intruder].obj_id)
-    return (labels, 10.0 * np.eye(NUM_CLASSES)[labels], preds[2], preds[3]), own[:kept]
-
-
-def test_an_object_found_by_two_classes_goes_to_the_class_with_more_votes_there():
-    scene = make_scene(np.random.default_rng(8))
-    intruder, host = 1, 2  # 150 points of object 2 are labelled as object 1, which keeps 100 of its own
-    preds, own_kept = _mislabel(oracle_predictions(scene), scene, intruder, host, moved=150, kept=100)
-    o_int, o_host = OBJECTS[intruder].obj_id, OBJECTS[host].obj_id
-    # Off (the default): object 1's densest votes are the 150 on object 2, so it lands there.
-    plain = run(preds, points=scene.points).objects
-    assert np.linalg.norm(plain[o_int].centre - POSES[host][:3, 3]) < 0.005
-    fixed = run(preds, InferenceConfig(shared_centre_m=0.02), points=scene.points).objects
-    assert np.linalg.norm(fixed[o_int].centre - POSES[intruder][:3, 3]) < 1e-6
-    assert np.array_equal(np.flatnonzero(fixed[o_int].refined_mask), own_kept)
-    assert add_m(fixed[o_int].T_ref_obj, POSES[intruder], MODEL_POINTS[o_int]) < 1e-6
-    # the class that kept the shared object, and the one nobody shared, are as without the rule
-    for o in (o_host, OBJECTS[0].obj_id):
-        assert np.array_equal(fixed[o].refined_mask, plain[o].refined_mask)
-        assert np.allclose(fixed[o].T_ref_obj, plain[o].T_ref_obj)
-    # An intruder with no votes of its own is reported missing, not posed on the other object.
-    preds, _ = _mislabel(oracle_predictions(scene), scene, intruder, host, moved=150, kept=0)
-    lone = run(preds, InferenceConfig(shared_centre_m=0.02), points=scene.points).objects[o_int]
-    assert not lone.found and lone.reason == f"its points lie on the object found as obj_id {o_host}"
-    assert lone.point_mask.sum() == 150 and lone.T_ref_obj is None
-    with pytest.raises(ValueError, match="shared_centre_m must be a finite number >= 0"):
-        InferenceConfig(shared_centre_m=-0.01)

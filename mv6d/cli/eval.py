@@ -36,7 +36,6 @@ def eval_checkpoint(
     object_net_passes: int | None = None,
     object_net_draws: int | None = None,
     object_refine_steps: int | None = None,
-    shared_centre_mm: float | None = None,
     progress: bool = True,
 ) -> int:
     """Evaluate a checkpoint with MV6D and the PVN3D / CosyPose baselines on the same scenes, and
@@ -71,9 +70,6 @@ def eval_checkpoint(
             ``InferenceConfig``'s.
         object_refine_steps: Steps of the object refiner (checkpoints that carry one; 0: off);
             default: ``InferenceConfig``'s.
-        shared_centre_mm: Two classes whose voted centres lie closer than this (mm) found one
-            object, which goes to the class with more votes there (0: off); default:
-            ``InferenceConfig``'s.
         progress: Show a progress bar over the scenes.
 
     Returns:
@@ -113,7 +109,6 @@ def eval_checkpoint(
             "object_net_passes": object_net_passes,
             "object_net_draws": object_net_draws,
             "object_refine_steps": object_refine_steps,
-            "shared_centre_m": None if shared_centre_mm is None else shared_centre_mm / 1000.0,
         }
         inference_cfg = InferenceConfig(**{k: v for k, v in overrides.items() if v is not None})
     except ValueError as exc:
