@@ -26,7 +26,8 @@ slow multi-threaded runs many times over; ``OMP_WAIT_POLICY=PASSIVE`` in the env
 
 Run: ``python benchmarks/bench_inference.py [--threads 2] [--repeats 5] [--scenes 4]
 [--views 1 2 3 4] [--data data/mv-ycb-movingcam] [--no-gpu] [--object-net-passes P]
-[--object-refine-steps S]`` (the last two override ``InferenceConfig``'s defaults).
+[--object-refine-steps S] [--points-per-view P]`` (the object-network options override
+``InferenceConfig``'s defaults, ``--points-per-view`` the checkpoint's).
 """
 
 from __future__ import annotations
@@ -234,9 +235,12 @@ def main() -> None:
     parser.add_argument("--no-gpu", action="store_true", help="skip the paper preset on CUDA")
     parser.add_argument("--object-net-passes", type=int, default=None, help="default: InferenceConfig's")
     parser.add_argument("--object-refine-steps", type=int, default=None, help="default: InferenceConfig's")
+    parser.add_argument("--points-per-view", type=int, default=None, help="default: the checkpoint's")
     args = parser.parse_args()
     if args.threads < 1 or args.repeats < 1 or args.scenes < 1:
         raise SystemExit("--threads, --repeats and --scenes must be >= 1")
+    if args.points_per_view is not None and args.points_per_view < 1:
+        raise SystemExit(f"--points-per-view must be >= 1, got {args.points_per_view}")
     if any(v < 1 or v > 4 for v in args.views):
         raise SystemExit(f"--views must lie in 1..4 (MovingCam has 4 cameras), got {args.views}")
     overrides = {
@@ -259,8 +263,9 @@ def main() -> None:
         f"{args.repeats} repeats; object network passes {infer_cfg.object_net_passes}, refiner steps "
         f"{infer_cfg.object_refine_steps}; baseline RSS {_max_rss_mb():.0f} MB"
     )
-    cpu_results = [bench_view_count(model, scenes, v, cfg.points_per_view, args.repeats, info, infer_cfg) for v in sorted(args.views)]
-    print_table(f"CPU, cpu preset ({cfg.points_per_view} points per view)", cpu_results)
+    ppv = args.points_per_view or cfg.points_per_view
+    cpu_results = [bench_view_count(model, scenes, v, ppv, args.repeats, info, infer_cfg) for v in sorted(args.views)]
+    print_table(f"CPU, cpu preset ({ppv} points per view)", cpu_results)
     three = [r for r in cpu_results if r.views == 3]
     if three:
         median_s = statistics.median(three[0].end_to_end_ms) / 1e3
