@@ -30,6 +30,9 @@
 # session's machine (same-day A/Bs, "Fifteenth session": a 1b step -19 to -28%, an epoch of 2 -34%
 # and of 3 -30%); 2 h 10 min on a slower machine where float32 took about 2 h 53 min. 5,800
 # steps in 1b instead of 5,000 gave +0.1 ADD(-S), so the schedule keeps 5,000.
+# Evaluated with 2,048 points per view (`mv6d eval ... --points-per-view 2048`; 469 ms for 3 views)
+# the bf16 schedule scores 92.4 / 81.5 ± 0.4 over 360 FixCam scenes, over both targets (chosen
+# on 60 other fresh scenes; "Fifteenth session").
 # The shipped checkpoint's longer schedule (about 5 h: assets/checkpoints/README.md) gives
 # 93.9 / 83.3 (docs/results.md). The point-wise segmentation is what short
 # schedules lack (like-coloured objects are confused): 1,500 full steps instead of 5,000 gave
