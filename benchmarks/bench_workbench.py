@@ -13,7 +13,8 @@
 3. ``--browser``: the same in headless Chromium (Debian's ``chromium``, driven by playwright; no
    browser is downloaded), as a person sees it: the workbench as ``launch.py --scene S --views
    0,1,2`` builds it (shipped checkpoint, its torch threads) serves one page; the page steps
-   the translation slider (keyboard, 0.5 mm a step) with 3 views, toggles view 3 (alternately a
+   the translation slider (0.5 mm a step: the thumb dragged by the mouse, or the arrow key with
+   ``--slider-input keys``) with 3 views, toggles view 3 (alternately a
    4-view and a 3-view run), then steps the slider with 4 views. For each change: the time from the
    input event in the page until the run has settled there (the metrics panel shows the new run and
    the 3D scene has rendered after it; see ``PROBE_JS``), the server-only time of the same run
@@ -333,9 +334,14 @@ class PageProbe:
         self.page.evaluate("m => window.__wbProbe.arm(m)", marker)
         bytes0, frames0 = self.bytes, self.frames
         act()
-        self.page.wait_for_function(
-            "() => window.__wbProbe.armed.tSettled !== null", timeout=timeout_s * 1000, polling=100
-        )
+        try:
+            self.page.wait_for_function(
+                "() => window.__wbProbe.armed.tSettled !== null", timeout=timeout_s * 1000, polling=100
+            )
+        except Exception as exc:
+            state = self.page.evaluate("() => { const a = window.__wbProbe.armed; return [a.t0, a.tMetrics, a.tRendered]; }")
+            shown = [line for line in self.page.evaluate("document.body.innerText").splitlines() if "Perturbation" in line]
+            raise RuntimeError(f"the page did not settle on {marker!r} (input, metrics, render times {state}; shown: {shown})") from exc
         result = self.page.evaluate("() => window.__wbProbe.result()")
         self.wait_quiet()
         result["bytes"], result["frames"] = self.bytes - bytes0, self.frames - frames0
@@ -388,6 +394,17 @@ _SLIDER_THUMB_JS = """(label) => {
 }"""
 
 
+_SLIDER_TRACK_JS = """(thumb) => {
+  // The box of the track the thumb moves on: its nearest ancestor wider than the thumb.
+  const t = document.querySelector(thumb);
+  t.scrollIntoView({ block: "center" });  // the panel may have scrolled it out of sight
+  let e = t.parentElement;
+  while (e && e.getBoundingClientRect().width < 4 * t.getBoundingClientRect().width) e = e.parentElement;
+  const r = e.getBoundingClientRect();
+  return { left: r.left, top: r.top, width: r.width, height: r.height };
+}"""
+
+
 def _run_phase(probe: PageProbe, clock: _ServerClock, wb: Any, kind: str, marker: str, act: Callable[[], None]) -> UpdateTiming:
     clock.arm()
     r = probe.measure(marker, act)
@@ -408,9 +425,15 @@ def _run_phase(probe: PageProbe, clock: _ServerClock, wb: Any, kind: str, marker
     )
 
 
-def browser_updates(scene_id: int, steps: int, toggles: int, viewport: tuple[int, int]) -> list[UpdateTiming]:
+def browser_updates(
+    scene_id: int, steps: int, toggles: int, viewport: tuple[int, int], slider_input: str = "mouse"
+) -> list[UpdateTiming]:
     """Control changes in headless Chromium: slider steps with 3 views, view-3 toggles (alternately
-    a 4-view and a 3-view run), slider steps with 4 views. The first step is a warm-up (not returned)."""
+    a 4-view and a 3-view run), slider steps with 4 views. The first step is a warm-up (not returned).
+
+    ``slider_input``: "mouse" drags the slider's thumb to the next value; "keys"
+    by the right-arrow key on the focused thumb. viser's keyboard camera controls also take the
+    arrow keys (the page renders a 3D frame for each press, before the server's answer)."""
     import viser
     from playwright.sync_api import sync_playwright
 
@@ -444,8 +467,22 @@ def browser_updates(scene_id: int, steps: int, toggles: int, viewport: tuple[int
                     # The thumb is found again each time: React may have re-created it.
                     if not page.evaluate(_SLIDER_THUMB_JS, "translation sigma (mm)"):
                         raise RuntimeError("the translation-sigma slider left the page")
-                    page.evaluate("() => document.querySelector(\"[data-wb-thumb='translation sigma (mm)']\").focus()")
-                    page.keyboard.press("ArrowRight")
+                    thumb = "[data-wb-thumb='translation sigma (mm)']"
+                    if slider_input == "keys":
+                        page.evaluate(f"() => document.querySelector(\"{thumb}\").focus()")
+                        page.keyboard.press("ArrowRight")
+                        return
+                    # A drag of the thumb to where the next step lies (Mantine rounds to the step).
+                    handle = wb.controls.sigma_t
+                    step_frac = float(handle.step) / (handle.max - handle.min)
+                    frac = (float(handle.value) - handle.min) / (handle.max - handle.min)
+                    box = page.evaluate(_SLIDER_TRACK_JS, thumb)
+                    y = box["top"] + box["height"] / 2
+                    page.mouse.move(box["left"] + frac * box["width"], y)
+                    page.mouse.down()
+                    # A quarter step beyond the next value: a pixel's rounding cannot fall short of it.
+                    page.mouse.move(box["left"] + (frac + 1.25 * step_frac) * box["width"], y, steps=2)
+                    page.mouse.up()
 
                 def next_sigma_marker() -> str:
                     return f"Perturbation: {float(wb.controls.sigma_t.value) + 0.5:g} mm,"
@@ -512,11 +549,14 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=8, help="--browser: slider steps per view count")
     parser.add_argument("--toggles", type=int, default=4, help="--browser: view toggles to 4 views (and as many back)")
     parser.add_argument("--viewport", default="1280x800", help="--browser: page size, WIDTHxHEIGHT")
+    parser.add_argument("--slider-input", choices=("mouse", "keys"), default="mouse",
+                        help="--browser: step the slider by dragging its thumb or by the arrow key")
     args = parser.parse_args()
     if args.browser:
         width, height = (int(x) for x in args.viewport.lower().split("x"))
         print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
-        timings = browser_updates(args.scene, args.steps, args.toggles, (width, height))
+        timings = browser_updates(args.scene, args.steps, args.toggles, (width, height), args.slider_input)
+        print(f"slider steps by {args.slider_input}")
         print_browser_table(timings)
         print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
         return

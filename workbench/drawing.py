@@ -51,6 +51,8 @@ __all__ = ["SceneDrawing", "metrics_text", "object_names"]
 _TRUE, _REFERENCE, _UNUSED = (40, 40, 40), (20, 110, 230), (170, 170, 170)  # true-frustum colours
 _GIVEN = (230, 30, 30)
 _WIRE = (235, 235, 235)
+_SOLID_CELL_M = 0.008  # display meshes: vertex clustering cells (see layers.decimate_mesh)
+_WIRE_CELL_M = 0.016  # the GT wireframe: a quarter of the 8 mm mesh's lines, still each object's outline
 _PRECISION = "float16"
 """Point positions on the wire: half the bytes of float32; within 1 m of the origin (the scenes'
 objects and cameras) a step is at most 0.5 mm, an eighth of the smallest point drawn (2-4 mm)."""
@@ -116,7 +118,8 @@ class SceneDrawing:
         self._colour_key: tuple[Any, ...] | None = None
         self._vote_key: tuple[Any, ...] | None = None
         self._wire: bool | None = None
-        self._gt_faces: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # obj_id -> (all faces, wire faces)
+        # obj_id -> {style: (vertices, faces)} of the GT meshes' two styles
+        self._gt_shapes: dict[int, dict[str, tuple[np.ndarray, np.ndarray]]] = {}
         server.scene.set_up_direction("+z")
         # Nothing here casts or receives shadows (the meshes are made without), so the default
         # light's shadow maps show nothing; without them software WebGL renders a frame faster
@@ -221,15 +224,17 @@ class SceneDrawing:
             return None
         key = f"/meshes/{kind}/obj{obj_id}"
         if key not in self.nodes:
-            vertices, faces = decimate_mesh(model.mesh.vertices, model.mesh.faces, cell_m=0.008)
+            vertices, faces = decimate_mesh(model.mesh.vertices, model.mesh.faces, cell_m=_SOLID_CELL_M)
             colour = tuple(int(c) for c in CLASS_COLOURS[label_of_obj_id(obj_id)])
             # No shadows: they cost most of a frame in software WebGL and show nothing here.
             if kind == "gt":
-                # The wireframe style gets the faces that hold every edge once or twice (not
-                # always twice); the translucent style all of them (see _draw_display).
-                self._gt_faces[obj_id] = (faces, wire_faces(faces))
+                # Lines are what software WebGL draws slowest (an 8 mm wireframe of the 11 objects
+                # took over half of a 0.6 s frame): the wireframe style is a coarser mesh whose
+                # faces hold each of its edges once or twice; the translucent style the solid mesh.
+                wire_v, wire_f = decimate_mesh(model.mesh.vertices, model.mesh.faces, cell_m=_WIRE_CELL_M)
+                self._gt_shapes[obj_id] = {"wireframe": (wire_v, wire_faces(wire_f)), "translucent": (vertices, faces)}
                 self.nodes[key] = self.server.scene.add_mesh_simple(
-                    key, vertices, self._gt_faces[obj_id][1], color=_WIRE, wireframe=True, visible=False,
+                    key, wire_v, self._gt_shapes[obj_id]["wireframe"][1], color=_WIRE, wireframe=True, visible=False,
                     cast_shadow=False, receive_shadow=False,
                 )  # fmt: skip
             else:
@@ -297,7 +302,7 @@ class SceneDrawing:
             for obj_id in CLASS_OBJ_IDS:
                 mesh = self._mesh_node("gt", obj_id)
                 if mesh is not None:
-                    mesh.faces = self._gt_faces[obj_id][1 if wire else 0]
+                    mesh.vertices, mesh.faces = self._gt_shapes[obj_id]["wireframe" if wire else "translucent"]
                     mesh.wireframe = wire
                     mesh.opacity = None if wire else 0.35
                     mesh.color = _WIRE if wire else tuple(int(c) for c in CLASS_COLOURS[label_of_obj_id(obj_id)])
