@@ -2,28 +2,11 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
 
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / "assets" / "checkpoints" / "mv6d_cpu_movingcam.pt"
-
-REQUIRE_DATA_VAR = "MV6D_REQUIRE_SHARED"
-"""With this set to 1 (`.ci/run` sets it), data the repository does not ship is required: a test
-whose folder is missing fails instead of being skipped."""
-
-
-def require_data(folder: Path, probe: str, how: str) -> Path:
-    """``folder`` if the file ``folder / probe`` exists, else skip the calling test (fail it when
-    ``MV6D_REQUIRE_SHARED=1``). ``how`` tells the reader how to provide the folder."""
-    if (folder / probe).is_file():
-        return folder
-    reason = f"{folder} is missing (no {probe} in it); {how}"
-    if os.environ.get(REQUIRE_DATA_VAR, "0") not in ("", "0"):
-        pytest.fail(f"{reason}. {REQUIRE_DATA_VAR} is set, so this data is required.", pytrace=False)
-    pytest.skip(reason)
-
 
 @pytest.fixture(autouse=True, scope="session")
 def _one_torch_thread():
@@ -52,13 +35,6 @@ def renderer():
     r = SceneRenderer()
     yield r
     r.close()
-
-
-@pytest.fixture(scope="session")
-def required_data():
-    """``require_data`` as a fixture, for tests and fixtures that read data the repository does
-    not ship."""
-    return require_data
 
 
 @pytest.fixture(scope="session")

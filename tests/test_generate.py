@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -167,3 +168,46 @@ def test_kill_then_rerun_leaves_only_complete_scenes(tmp_path):
         scene = fmt.load_scene(fmt.scene_dir(root, scene_id))
         assert scene.num_views == 3 and len(scene.obj_ids) == 11
     assert not (root / ".tmp").exists()
+
+
+def test_real_textures_render_the_objects_in_the_scans_colours(fixcam_root, tmp_path, models, renderer):
+    # The texture sets are one geometry: rendered at the same poses, the depth and masks agree and
+    # only the objects' colours change.
+    from mv6d.data.models import DEFAULT_TEXTURES, REAL_TEXTURES_DIR, load_object_models
+
+    scene = fmt.load_scene(fmt.scene_dir(fixcam_root, 7), scene_id=7)
+    real = {m.obj_id: m for m in load_object_models(REAL_TEXTURES_DIR)}
+    procedural = {m.obj_id: m for m in models}
+    ids = [int(o) for o in scene.obj_ids]
+    a = renderer.render([procedural[o] for o in ids], scene.T_world_obj, scene.T_world_cam, environment=None)
+    b = renderer.render([real[o] for o in ids], scene.T_world_obj, scene.T_world_cam, environment=None)
+    np.testing.assert_allclose(a.depth_m, b.depth_m, atol=1e-4)
+    on = a.depth_m > 0
+    assert (a.masks_visib == b.masks_visib).mean() > 0.999
+    objects = a.masks_visib.any(axis=1)  # (V, H, W): pixels of any object
+    diff = np.abs(a.rgb.astype(int) - b.rgb.astype(int)).sum(axis=-1)
+    assert (diff[objects] > 60).mean() > 0.3  # the objects changed colour ...
+    assert (diff[on & ~objects] > 10).mean() < 0.01  # ... the bowl did not
+    # A dataset of the other set names it; the scene holds the same objects (drawn before the
+    # physics; the poses differ: the scans' vertices differ from the BOP meshes' in the last
+    # float32 bits, and the drop is chaotic).
+    other = "real" if DEFAULT_TEXTURES == "procedural" else "procedural"
+    report = gen.generate_dataset("fixcam", [7], tmp_path, workers=1, progress=False, textures=other)
+    assert report.written == [7] and not report.failed
+    info = json.loads((tmp_path / "dataset_info.json").read_text())
+    assert info["models"] == {"real": "assets/ycb_google16k", "procedural": "assets/models"}[other]
+    assert list(fmt.load_scene(fmt.scene_dir(tmp_path, 7), scene_id=7).obj_ids) == ids
+
+
+def test_texture_sets_are_not_mixed_and_bad_names_are_refused(fixcam_root, tmp_path):
+    from mv6d.data.models import DEFAULT_TEXTURES
+
+    other = "real" if DEFAULT_TEXTURES == "procedural" else "procedural"
+    before = (fixcam_root / "dataset_info.json").read_text()
+    with pytest.raises(ValueError, match=r"holds scenes of another models folder \(texture set\)"):
+        gen.generate_dataset("fixcam", [8], fixcam_root, workers=1, progress=False, textures=other)
+    assert (fixcam_root / "dataset_info.json").read_text() == before and not fmt.scene_dir(fixcam_root, 8).exists()
+    with pytest.raises(ValueError, match="unknown texture set 'shiny'"):
+        gen.render_models_dir(textures="shiny")
+    with pytest.raises(ValueError, match="not both"):
+        gen.render_models_dir(tmp_path, textures="real")

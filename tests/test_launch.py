@@ -77,7 +77,9 @@ def test_export_generates_the_scene_once_and_draws_the_objects(tmp_path):
     out = _launch("--scene", "2", "--views", "1,0", "--export", str(png), env=env, timeout=240)
     assert out.returncode == 0, out.stderr
     assert "generating scene 2" in out.stderr and png.is_file()
-    scene_root = tmp_path / "cache" / "mv-ycb-movingcam"
+    from mv6d.data.models import DEFAULT_TEXTURES
+
+    scene_root = tmp_path / "cache" / f"mv-ycb-movingcam-{DEFAULT_TEXTURES}"
     from mv6d.data.format import load_scene, scene_dir
     from mv6d.viz.overlay import LEGEND_WIDTH_PX, title_band_height
 
@@ -110,8 +112,10 @@ def test_dataset_sources_list_the_rigs_or_the_given_dataset(tmp_path, monkeypatc
     monkeypatch.setenv("MV6D_CACHE", str(tmp_path / "cache"))
     stores = dataset_sources(None, "wigglecam", 42)
     assert list(stores) == ["wigglecam", "fixcam", "movingcam"] and set(stores) == set(RIGS)
+    from mv6d.data.models import DEFAULT_TEXTURES
+
     for rig, store in stores.items():
-        assert store.root == tmp_path / "cache" / f"mv-ycb-{rig}" and store.rig == rig and store.name == rig
+        assert store.root == tmp_path / "cache" / f"mv-ycb-{rig}-{DEFAULT_TEXTURES}" and store.rig == rig and store.name == rig
         assert store.generate_missing and 42 in store.frame_ids()
     assert not (tmp_path / "cache").exists()  # nothing generated or created until a scene is asked for
 

@@ -18,6 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from mv6d.data.models import (
     DEFAULT_MODELS_DIR,
+    REAL_TEXTURES_DIR,
     YCB_OBJECTS,
     ObjectModel,
     diameter_pair,
@@ -32,11 +33,9 @@ from mv6d.data.textures import procedural_vertex_colors
 from mv6d.pose.keypoints import object_keypoints
 
 REPO = Path(__file__).resolve().parents[1]
-# The real textured YCB google_16k models are not shipped; the tests that load them look for the
-# folder shared/ycb_google16k beside the checkout, or where MV6D_YCB_GOOGLE16K points.
-GOOGLE_DIR = Path(
-    os.environ.get("MV6D_YCB_GOOGLE16K", Path(__file__).resolve().parents[2] / "shared" / "ycb_google16k")
-)
+# The real textured YCB google_16k models: the shipped ones, or another copy where
+# MV6D_YCB_GOOGLE16K points.
+GOOGLE_DIR = Path(os.environ.get("MV6D_YCB_GOOGLE16K", REAL_TEXTURES_DIR))
 
 
 @pytest.fixture(scope="session")
@@ -45,13 +44,9 @@ def shipped() -> list[ObjectModel]:
 
 
 @pytest.fixture(scope="session")
-def google_dir(required_data) -> Path:
-    """The real YCB google_16k models; the tests using them skip where the folder is missing."""
-    return required_data(
-        GOOGLE_DIR,
-        "002_master_chef_can/google_16k/textured.obj",
-        "put the YCB google_16k models there or set MV6D_YCB_GOOGLE16K to their folder",
-    )
+def google_dir() -> Path:
+    """The real YCB google_16k models."""
+    return GOOGLE_DIR
 
 
 @pytest.fixture(scope="session")
@@ -321,6 +316,34 @@ def test_google16k_loads_real_textured_model(shipped, google_dir, obj_id):
     assert m.keypoints.shape == (9, 3) and np.allclose(m.keypoints[-1], 0.0)
     assert _surface_distance(m.mesh, m.keypoints[:8]).max() < 1e-3
     assert m.diameter_m == pytest.approx(ours.diameter_m, abs=1e-6)
+
+
+def test_shipped_real_textures_score_as_the_procedural_set(shipped):
+    # The two texture sets are one object set: the same metric points, keypoints and diameters
+    # (assets/ycb_google16k carries those of assets/models, in its own files), every texture real.
+    real = load_object_models(REAL_TEXTURES_DIR)
+    assert models_dir_layout(REAL_TEXTURES_DIR) == "google_16k"
+    for m, ours in zip(real, shipped, strict=True):
+        assert m.name == ours.name and m.mesh.visual.kind == "texture"
+        np.testing.assert_allclose(m.points, ours.points, atol=1e-9)
+        np.testing.assert_allclose(m.keypoints, ours.keypoints, atol=1e-12)
+        assert m.diameter_m == pytest.approx(ours.diameter_m, abs=1e-9)
+
+
+def test_google16k_points_file_is_used_or_named(tmp_path):
+    name = YCB_OBJECTS[5]
+    tree = tmp_path / "g"
+    (tree / name).mkdir(parents=True)
+    (tree / name / "google_16k").symlink_to(REAL_TEXTURES_DIR / name / "google_16k", target_is_directory=True)
+    computed = load_object_model(6, tree)  # no points.xyz: computed from the mesh
+    assert computed.points.shape[0] > 100
+    p_ycb = np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.0, 0.02, 0.0], [0.0, 0.0, 0.03]])
+    np.savetxt(tree / name / "points.xyz", p_ycb)
+    m = load_object_model(6, tree)
+    np.testing.assert_allclose(m.points, p_ycb + m.t_obj_ycb, atol=1e-12)  # metres, YCB frame
+    (tree / name / "points.xyz").write_text("1 2\n3 4\n")
+    with pytest.raises(ValueError, match="points.xyz must have shape"):
+        load_object_model(6, tree)
 
 
 def _partial_google_tree(google_dir: Path, root: Path, names: list[str]) -> Path:

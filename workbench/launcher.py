@@ -2,7 +2,7 @@
 
 Without ``--data`` the scene comes from a cache folder (``$MV6D_CACHE``, else
 ``$XDG_CACHE_HOME/mv6d``, else ``~/.cache/mv6d``) holding one dataset per rig
-(``mv-ycb-{rig}``); a scene missing there is generated once with the dataset generator (about
+(``mv-ycb-{rig}-{textures}``, the generator's default texture set); a scene missing there is generated once with the dataset generator (about
 8 s on 2 CPU cores), also when the workbench navigates to it. With ``--data DIR`` only the
 complete scenes of that dataset are used. In the app, "dataset / rig" switches between the three
 cached rigs (or lists just the ``--data`` dataset).
@@ -111,6 +111,14 @@ def cache_dir() -> Path:
     return Path.home() / ".cache" / "mv6d"
 
 
+def cache_root(rig: str) -> Path:
+    """The cache folder of ``rig``'s scenes, named by the texture set they are rendered with (the
+    generator's default): a change of default never completes a folder of the other set."""
+    from mv6d.data.models import DEFAULT_TEXTURES
+
+    return cache_dir() / f"mv-ycb-{rig}-{DEFAULT_TEXTURES}"
+
+
 def parse_views(text: str | None) -> tuple[int, ...] | None:
     """``"0,1,2"`` -> ``(0, 1, 2)``; None stays None (all views)."""
     if text is None:
@@ -136,7 +144,7 @@ def open_source(data: Path | None, rig: str, scene_id: int) -> SceneSource:
     if data is None:
         if scene_id >= CACHE_SCENE_COUNT:
             raise LaunchError(f"scene {scene_id} is out of range: scene ids are 0..{CACHE_SCENE_COUNT - 1}")
-        return SceneSource.cache(cache_dir() / f"mv-ycb-{rig}", rig, CACHE_SCENE_COUNT)
+        return SceneSource.cache(cache_root(rig), rig, CACHE_SCENE_COUNT)
     if not data.is_dir():
         raise LaunchError(f"no dataset folder {data} (generate one with `mv6d generate --out {data}`, or omit --data)")
     source = SceneSource(data, name=data.name or str(data))

@@ -12,6 +12,7 @@ def generate(
     out: Path = Path("data/mv-ycb-fixcam"),
     workers: int = 2,
     models: Path | None = None,
+    textures: Literal["real", "procedural"] | None = None,
     depth_noise_mm: float = 0.0,
 ) -> int:
     """Generate scenes of an MV-YCB dataset in BOP format; complete scenes are skipped.
@@ -22,8 +23,11 @@ def generate(
         scenes: Scene ids, "A:B" (B exclusive), "N" or a comma-separated list of both.
         out: Dataset root folder.
         workers: Worker processes (each with its own renderer).
-        models: Folder of object models (BOP models folder or YCB google_16k tree); default: the
-            project's procedurally textured models in assets/models.
+        models: Folder of object models to render (BOP models folder or YCB google_16k tree);
+            default: the texture set of --textures.
+        textures: The project's own object models to render: real (the real textured YCB scans,
+            assets/ycb_google16k) or procedural (symmetry-breaking procedural colours,
+            assets/models); default: mv6d.data.models.DEFAULT_TEXTURES. Not with --models.
         depth_noise_mm: Standard deviation of Gaussian depth noise (0 = none).
 
     Returns:
@@ -35,7 +39,9 @@ def generate(
         raise SystemExit(f"mv6d generate: --out {out} is a file, not a folder")
     try:
         ids = parse_scene_range(scenes)
-        report = generate_dataset(rig, ids, out, workers=workers, models_dir=models, depth_noise_m=depth_noise_mm / 1000.0)
+        report = generate_dataset(
+            rig, ids, out, workers=workers, models_dir=models, depth_noise_m=depth_noise_mm / 1000.0, textures=textures
+        )
     except ValueError as exc:
         raise SystemExit(f"mv6d generate: {exc}") from None
     except PermissionError as exc:

@@ -64,12 +64,12 @@ def parse_scene_range(text: str) -> list[int]:
     return sorted(ids)
 
 
-def _init_worker(rig: str, models_dir: str | None, depth_noise_m: float) -> None:
+def _init_worker(rig: str, models_dir: str, depth_noise_m: float) -> None:
     from mv6d.data.models import load_object_models
     from mv6d.data.synth.render import SceneRenderer
 
     _worker_state["rig"] = rig
-    _worker_state["models"] = load_object_models(Path(models_dir) if models_dir else None)
+    _worker_state["models"] = load_object_models(Path(models_dir))
     _worker_state["renderer"] = SceneRenderer()
     _worker_state["depth_noise_m"] = depth_noise_m
 
@@ -113,28 +113,57 @@ def _make_scene(args: tuple[str, int]) -> SceneOutcome:
         return SceneOutcome(scene_id, "failed", message=detail)
 
 
-def write_dataset_files(root: Path, rig: str, models_dir: Path | None) -> None:
-    """Dataset-level files: camera.json, dataset_info.json and a copy of the models folder."""
-    from mv6d.data.models import DEFAULT_MODELS_DIR
+_INFO_NAMES = {"rig": "rig", "rig_config": "rig config", "models": "models folder (texture set)"}
+
+
+def render_models_dir(models_dir: Path | None = None, textures: str | None = None) -> Path:
+    """The models folder scenes are rendered with: ``models_dir`` where given, else the texture
+    set ``textures`` (``mv6d.data.models.TEXTURE_SETS``; None: ``DEFAULT_TEXTURES``)."""
+    from mv6d.data.models import DEFAULT_TEXTURES, TEXTURE_SETS
+
+    if models_dir is not None:
+        if textures is not None:
+            raise ValueError("give a models folder or a texture set, not both")
+        return Path(models_dir)
+    name = DEFAULT_TEXTURES if textures is None else textures
+    if name not in TEXTURE_SETS:
+        raise ValueError(f"unknown texture set {name!r}; choose one of {sorted(TEXTURE_SETS)}")
+    return TEXTURE_SETS[name]
+
+
+def _models_label(models_dir: Path) -> str:
+    """How dataset_info.json names a models folder: relative to the repository when it is one of
+    the project's texture sets (a clone elsewhere names it alike), else as given."""
+    from mv6d.data.models import TEXTURE_SETS
+
+    for path in TEXTURE_SETS.values():
+        if Path(models_dir).resolve() == path.resolve():
+            return f"assets/{path.name}"
+    return str(models_dir)
+
+
+def write_dataset_files(root: Path, rig: str, models_dir: Path) -> None:
+    """Dataset-level files: camera.json, dataset_info.json and a copy of the models folder (a
+    BOP folder; a google_16k tree is not copied, the project's geometry scores it alike)."""
     from mv6d.data.synth.rigs import RIGS
     from mv6d.geometry.camera import MVYCB_INTRINSICS
 
-    info = {"generator": "mv6d", "rig": rig, "rig_config": asdict(RIGS[rig]), "models": str(models_dir or "assets/models")}
+    info = {"generator": "mv6d", "rig": rig, "rig_config": asdict(RIGS[rig]), "models": _models_label(models_dir)}
     info_path = root / "dataset_info.json"
     if info_path.is_file():
-        # completing a dataset must not mix scenes of two rigs (e.g. after a rig default changed)
+        # completing a dataset must not mix scenes of two rigs or texture sets (e.g. after a default changed)
         old = json.loads(info_path.read_text())
         new = json.loads(json.dumps(info))  # tuples as lists, as stored
-        for key in ("rig", "rig_config"):
+        for key in ("rig", "rig_config", "models"):
             if key in old and old[key] != new[key]:
                 raise ValueError(
-                    f"{root} holds scenes of another {key.replace('_', ' ')} ({old[key]}, now {new[key]}); "
+                    f"{root} holds scenes of another {_INFO_NAMES[key]} ({old[key]}, now {new[key]}); "
                     "choose another --out"
                 )
     root.mkdir(parents=True, exist_ok=True)
     fmt.save_camera_json(root, MVYCB_INTRINSICS)
     fmt.dump_json(root / "dataset_info.json", info)
-    source = Path(models_dir) if models_dir else DEFAULT_MODELS_DIR
+    source = Path(models_dir)
     target = root / "models"
     if not target.exists() and (source / "models_info.json").is_file():
         shutil.copytree(source, target)
@@ -148,8 +177,10 @@ def generate_dataset(
     models_dir: Path | None = None,
     depth_noise_m: float = 0.0,
     progress: bool = True,
+    textures: str | None = None,
 ) -> GenerationReport:
-    """Generate (or complete) a dataset of ``scene_ids`` for ``rig`` under ``out``."""
+    """Generate (or complete) a dataset of ``scene_ids`` for ``rig`` under ``out``, rendering the
+    objects of ``models_dir``, or of the texture set ``textures`` (see :func:`render_models_dir`)."""
     from tqdm import tqdm
 
     from mv6d.data.synth.rigs import RIGS
@@ -159,13 +190,14 @@ def generate_dataset(
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     out = Path(out)
+    models_dir = render_models_dir(models_dir, textures)
     write_dataset_files(out, rig, models_dir)
     shutil.rmtree(out / ".tmp", ignore_errors=True)  # leftovers of a killed run
     (out / ".tmp").mkdir(parents=True)
 
     outcomes: list[SceneOutcome] = []
     tasks = [(str(out), int(i)) for i in scene_ids]
-    init_args = (rig, str(models_dir) if models_dir else None, depth_noise_m)
+    init_args = (rig, str(models_dir), depth_noise_m)
     bar = tqdm(total=len(tasks), unit="scene", desc=f"generate {rig}", disable=not progress, dynamic_ncols=True)
 
     def record(outcome: SceneOutcome) -> None:

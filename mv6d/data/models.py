@@ -15,7 +15,10 @@ Two kinds of ``models_dir`` are read, and both give models in the same conventio
   layout of the YCB downloads: the real scans with their UV texture, in metres in the original YCB
   frame. They are re-centred at the bounding-box centre; ``ObjectModel.t_obj_ycb`` records the
   offset (``p_obj = p_ycb + t_obj_ycb``). An optional ``DIR/keypoints.json`` (same schema as
-  above, in the re-centred frame) is used where present.
+  above, in the re-centred frame) and optional metric points ``DIR/<name>/points.xyz`` (the
+  YCB-Video layout: metres, the original YCB frame, one ``x y z`` per line) are used where
+  present. The project ships the real models in this layout in ``assets/ycb_google16k``, with the
+  keypoints and metric points of ``assets/models`` (the same geometry), so both sets score alike.
 
 Where a folder has no points or keypoints, they are computed deterministically from the mesh:
 points by :func:`model_points`, keypoints by ``mv6d.pose.keypoints.object_keypoints(mesh, 8,
@@ -52,6 +55,14 @@ YCB_OBJECTS: tuple[str, ...] = (
 
 # mv6d/data/models.py -> repository root; the editable install keeps the package in the checkout.
 DEFAULT_MODELS_DIR: Path = Path(__file__).resolve().parents[2] / "assets" / "models"
+"""The 11 objects as a BOP models folder with procedural vertex colours: geometry, metric points
+and keypoints for every metric, and the ``procedural`` texture set of the generator."""
+REAL_TEXTURES_DIR: Path = Path(__file__).resolve().parents[2] / "assets" / "ycb_google16k"
+"""The same 11 objects as the real textured YCB scans (google_16k tree): the ``real`` texture set."""
+TEXTURE_SETS: dict[str, Path] = {"real": REAL_TEXTURES_DIR, "procedural": DEFAULT_MODELS_DIR}
+"""What the generator renders the objects with, by name (``mv6d generate --textures``)."""
+DEFAULT_TEXTURES = "procedural"
+"""The texture set scenes are rendered with unless a models folder is given."""
 
 NUM_MODEL_POINTS = 3000  # metric points per model (YCB-Video's points.xyz has 2620)
 NUM_KEYPOINTS = 8
@@ -337,7 +348,11 @@ def _load_google(models_dir: Path, obj_id: int) -> ObjectModel:
     mesh.apply_translation(t_obj_ycb)
     kp_file = models_dir / "keypoints.json"
     keypoints = _keypoints_from_file(kp_file, obj_id, name) if kp_file.is_file() else None
-    return _finish(obj_id, mesh, None, keypoints, False, t_obj_ycb)
+    points_file = models_dir / name / "points.xyz"
+    points = None
+    if points_file.is_file():
+        points = _check_points(np.loadtxt(points_file, ndmin=2), str(points_file), min_count=4) + t_obj_ycb
+    return _finish(obj_id, mesh, points, keypoints, False, t_obj_ycb)
 
 
 def load_object_model(obj_id: int, models_dir: Path | None = None) -> ObjectModel:
