@@ -61,6 +61,8 @@ EXPERIMENTS: tuple[Experiment, ...] = (
     Experiment("wigglecam_true", "WiggleCam, true camera poses given", "data/mustshow-wigglecam", "all", "3", "true", _WITH_UNKNOWN, True),
     Experiment("fixcam_paired", "FixCam cameras on the WiggleCam scenes' layouts", "data/mustshow-fixcam", "all", "3", "true", _WITH_UNKNOWN),
     Experiment("movingcam", "MovingCam, held-out test scenes, 1-4 views", "data/mv-ycb-movingcam", "test", "1,2,3,4", "true"),
+    # The texture-robustness table: the FixCam test ids rendered with the other texture set.
+    Experiment("fixcam_procedural", "FixCam test scenes with procedural textures", "data/procedural/mv-ycb-fixcam", "test", "3", "true", "mv6d"),
     # The camera-error sweep: FixCam layouts with Gaussian offsets on the given camera centres
     # (a WiggleCam of any size; only the methods that use the given poses depend on it).
     *(Experiment(f"camera_noise_{mm}mm", f"FixCam layouts, given camera centres off by {mm} mm (std per axis)",
@@ -84,7 +86,7 @@ class Args:
     """Only render the page from the JSON files in --out."""
     only: tuple[str, ...] = ()
     """Run only these experiments (names: fixcam, wigglecam_nominal, wigglecam_true, fixcam_paired, movingcam,
-    camera_noise_2mm, camera_noise_5mm, ..., camera_noise_30mm)."""
+    fixcam_procedural, camera_noise_2mm, camera_noise_5mm, ..., camera_noise_30mm)."""
     jobs: int = 1
     """Evaluations run at once, each a single-threaded process (2 on a 2-core machine halves the time)."""
     summary: Path | None = None
@@ -152,14 +154,32 @@ def _load_checkpoint(checkpoint: str | Path) -> dict[str, Any]:
     return load_checkpoint(path if path.is_absolute() else REPO / path)
 
 
-def _rig_sigma_mm(data: str) -> float | None:
-    """The WiggleCam rig's offset std (mm per axis) of a dataset folder, None if not recorded."""
+def _dataset_info(data: str) -> dict[str, Any]:
+    """A dataset folder's dataset_info.json ({} where it has none or it does not read)."""
     path = Path(data) if Path(data).is_absolute() else REPO / data
     try:
         info = json.loads((path / "dataset_info.json").read_text())
-        return 1000.0 * float(info["rig_config"]["sigma_offset_m"])
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, ValueError):
+        return {}
+    return info if isinstance(info, dict) else {}
+
+
+def _rig_sigma_mm(data: str) -> float | None:
+    """The WiggleCam rig's offset std (mm per axis) of a dataset folder, None if not recorded."""
+    try:
+        return 1000.0 * float(_dataset_info(data)["rig_config"]["sigma_offset_m"])
+    except (KeyError, TypeError, ValueError):
         return None
+
+
+def _texture_set(data: str) -> str | None:
+    """The texture set a dataset folder was rendered with (``real``, ``procedural`` or the models
+    folder it names), None if not recorded."""
+    from mv6d.data.models import TEXTURE_SETS
+
+    models = _dataset_info(data).get("models")
+    names = {f"assets/{path.name}": name for name, path in TEXTURE_SETS.items()}
+    return None if models is None else names.get(str(models), str(models))
 
 
 def _documents(out: Path) -> dict[str, EvalDocument]:
@@ -175,7 +195,7 @@ def render(args: Args) -> Path:
     if not docs:
         raise SystemExit(f"no evaluation JSON in {args.out}: run without --skip-eval first")
     page = ResultsInputs(
-        docs=docs, docs_dir=args.docs, load_checkpoint=_load_checkpoint, rig_sigma_mm=_rig_sigma_mm, meta=meta,
+        docs=docs, docs_dir=args.docs, load_checkpoint=_load_checkpoint, rig_sigma_mm=_rig_sigma_mm, texture_set=_texture_set, meta=meta,
         noise_sweep_mm=NOISE_SWEEP_MM, wigglecam_model=frozenset(e.name for e in EXPERIMENTS if e.wigglecam_model),
     )  # fmt: skip
     out = write_text_atomic(args.docs / "results.md", render_page(page))

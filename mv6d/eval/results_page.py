@@ -61,6 +61,8 @@ class ResultsInputs:
     """A checkpoint's stored dict by the path recorded in the documents."""
     rig_sigma_mm: Callable[[str], float | None] = lambda data: None
     """The WiggleCam rig's camera offset std (mm per axis) of a dataset folder, None if not recorded."""
+    texture_set: Callable[[str], str | None] = lambda data: None
+    """The texture set a dataset folder was rendered with (``real``, ``procedural``), None if not recorded."""
     meta: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     """Per experiment: ``{"command", "seconds"}`` of its run, or ``{"skipped": why}``."""
     noise_sweep_mm: tuple[int, ...] = ()
@@ -392,9 +394,34 @@ def render_page(page: ResultsInputs) -> str:
     else:
         md.append("Not run.\n")
 
+    if "fixcam_procedural" in docs and "fixcam" in docs:
+        md += ["## Texture robustness: the same model on both texture sets\n", _texture_table(page),
+               commands("fixcam_procedural")]  # fmt: skip
+
     md.append("## Where and why the numbers differ from the paper's\n")
     md.append(_discussion(page))
     return "\n".join(md)
+
+
+def _texture_table(page: ResultsInputs) -> str:
+    """mv6d with 3 views on the FixCam test ids rendered with each texture set (Table I's
+    ``fixcam`` and ``fixcam_procedural``): what the model does on colours it was not trained on."""
+    lines = ["| FixCam test scenes, 3 views, mv6d | texture set | ADD-S AUC | ADD(-S) AUC | < 2 cm (ADD(-S)) | objects |",
+             "|:--|:--|--:|--:|--:|--:|"]  # fmt: skip
+    for name in ("fixcam", "fixcam_procedural"):
+        doc = page.docs[name]
+        run = doc.find_run("mv6d", 3)
+        if run is None or run.report is None:
+            continue
+        row = run.report.all
+        lines.append(f"| `{doc.data}` ({len(doc.scene_ids)} scenes) | {page.texture_set(doc.data) or '?'} | "
+                     f"{_fmt(row.adds_auc)} | {_fmt(row.add_or_adds_auc)} | {_fmt(row.add_or_adds_below_pct)} | {row.count} |")  # fmt: skip
+    note = ("\nThe two datasets hold the same scene ids with the same object sets, cameras and lights, "
+            "but not the same poses: the physics of each set runs on its own meshes, whose vertices differ in "
+            "the last float32 bits, and the drop is chaotic. The difference is therefore one of two draws of "
+            "test scenes besides the textures (two draws of 160 FixCam scenes differ by about 0.8 ADD(-S) AUC by "
+            "chance).\n")
+    return "\n".join(lines) + "\n" + note
 
 
 _SWEEP_METHODS = ("mv6d", "cosypose", "pvn3d", "cosypose-unknown", "mv6d-unknown")
