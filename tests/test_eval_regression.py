@@ -2,7 +2,7 @@
 
 The pinned values in ``tests/data/eval_regression.json`` were computed by ``mv6d eval``'s
 ``evaluate_scenes`` on two generated FixCam scenes and one WiggleCam scene (nominal camera
-poses), for every method at the view counts below and with 10 mm of camera-pose noise. A change
+poses; the procedural texture set), for every method at the view counts below and with 10 mm of camera-pose noise. A change
 of structure (the run chain, the camera-pose model, the scoring rule) must reproduce them; a
 change that is MEANT to move them regenerates the file with
 
@@ -50,7 +50,8 @@ def _evaluate(root: Path) -> dict[str, list[dict]]:
     out: dict[str, list[dict]] = {}
     for rig, scenes, cameras, noise_mm, methods, counts in CASES:
         data = root / rig
-        generate_dataset(rig, scenes, data, workers=1, progress=False)
+        # The texture set is fixed, so that the generator's default may change without moving these.
+        generate_dataset(rig, scenes, data, workers=1, progress=False, textures="procedural")
         settings = MethodSettings(
             RunSettings(
                 loader=LoaderConfig(points_per_view=cfg.points_per_view),
