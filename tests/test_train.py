@@ -199,6 +199,10 @@ def test_resolve_config_reads_the_rig(three_view_data, tmp_path):
     assert cfg.view_counts == (3,)
     assert cfg.points_per_view == model_config("cpu").points_per_view
     assert cfg.cycle_steps == 10 and cfg.models_dir == three_view_data / "models"
+    # A dataset without its own models folder reads the project's: no path of this clone recorded.
+    bare = tmp_path / "bare"
+    shutil.copytree(three_view_data, bare, ignore=shutil.ignore_patterns("models"))
+    assert resolve_config(TrainConfig(data=bare, out=tmp_path, model="cpu", steps=30)).models_dir is None
     moving = tmp_path / "moving"
     shutil.copytree(three_view_data, moving)
     fmt.dump_json(moving / "dataset_info.json", {"rig": "movingcam"})

@@ -47,7 +47,7 @@ from torch.utils.data import DataLoader
 from mv6d.data import format as fmt
 from mv6d.data.augment import AugmentConfig
 from mv6d.data.dataset import LoaderConfig, MultiViewDataset, collate_multiview
-from mv6d.data.models import DEFAULT_MODELS_DIR, load_object_models
+from mv6d.data.models import load_object_models
 from mv6d.data.objects import ModelInfo, model_info
 from mv6d.data.views import ViewCountBatchSampler, training_view_lists
 from mv6d.pose.voting import InferenceConfig
@@ -262,7 +262,9 @@ def dataset_view_counts(root: Path) -> tuple[int, ...]:
 
 
 def resolve_config(cfg: TrainConfig) -> TrainConfig:
-    """``cfg`` with ``view_counts``, ``points_per_view``, ``cycle_steps`` and ``models_dir`` filled in.
+    """``cfg`` with ``view_counts``, ``points_per_view``, ``cycle_steps`` and ``models_dir`` filled in
+    (``models_dir`` stays None for the project's own models, so that a checkpoint never records
+    this machine's path of them and resumes in another clone).
 
     Raises:
         ValueError: the data folder or its split.json is missing, or the rig is unknown.
@@ -273,14 +275,14 @@ def resolve_config(cfg: TrainConfig) -> TrainConfig:
     if not (data / "split.json").is_file():
         raise ValueError(f"data folder {data} has no split.json: is it an MV-YCB dataset root?")
     models_dir = cfg.models_dir
-    if models_dir is None:
-        models_dir = data / "models" if (data / "models" / "models_info.json").is_file() else DEFAULT_MODELS_DIR
+    if models_dir is None and (data / "models" / "models_info.json").is_file():
+        models_dir = data / "models"
     return dataclasses.replace(
         cfg,
         view_counts=tuple(sorted(cfg.view_counts)) if cfg.view_counts is not None else dataset_view_counts(data),
         points_per_view=cfg.points_per_view or model_config(cfg.model).points_per_view,
         cycle_steps=cfg.cycle_steps if cfg.cycle_steps is not None else max(2, cfg.steps // 3),
-        models_dir=Path(models_dir),
+        models_dir=None if models_dir is None else Path(models_dir),
     )
 
 
