@@ -70,13 +70,30 @@ def farthest_point_sampling(points: np.ndarray, k: int, start_point: np.ndarray)
         ``(k,)`` int64 indices into ``points``, in the order they were picked.
     """
     pts, start = _check_fps_args(points, k, start_point)
-    # Squared distances order the same as distances and save the square roots.
-    dist_sq = np.sum((pts - start) ** 2, axis=1)
+    # Squared distances order the same as distances and save the square roots. The coordinates
+    # are kept as three contiguous columns and every step writes into the same two buffers: an
+    # (N, 3) difference and a sum over its rows cost several times more. (dx^2 + dy^2) + dz^2 adds
+    # in the order of np.sum over a row, so the distances, and the picks, are bit for bit the same.
+    cols = [np.ascontiguousarray(pts[:, a]) for a in range(3)]
+    dist_sq = np.zeros(len(pts))
+    new = np.empty(len(pts))
+    term = np.empty(len(pts))
+
+    def distances_to(p: np.ndarray, out: np.ndarray) -> None:
+        np.subtract(cols[0], p[0], out=out)
+        np.multiply(out, out, out=out)
+        for a in (1, 2):
+            np.subtract(cols[a], p[a], out=term)
+            np.multiply(term, term, out=term)
+            np.add(out, term, out=out)
+
+    distances_to(start, dist_sq)
     picked = np.empty(k, dtype=np.int64)
     for step in range(k):
         idx = int(np.argmax(dist_sq))
         picked[step] = idx
-        np.minimum(dist_sq, np.sum((pts - pts[idx]) ** 2, axis=1), out=dist_sq)
+        distances_to(pts[idx], new)
+        np.minimum(dist_sq, new, out=dist_sq)
     return picked
 
 
