@@ -175,11 +175,10 @@ def _rig_sigma_mm(data: str) -> float | None:
 def _texture_set(data: str) -> str | None:
     """The texture set a dataset folder was rendered with (``real``, ``procedural`` or the models
     folder it names), None if not recorded."""
-    from mv6d.data.models import TEXTURE_SETS
+    from mv6d.data.generate import texture_set_of
 
     models = _dataset_info(data).get("models")
-    names = {f"assets/{path.name}": name for name, path in TEXTURE_SETS.items()}
-    return None if models is None else names.get(str(models), str(models))
+    return None if models is None else texture_set_of(models)
 
 
 def _documents(out: Path) -> dict[str, EvalDocument]:

@@ -131,15 +131,29 @@ def render_models_dir(models_dir: Path | None = None, textures: str | None = Non
     return TEXTURE_SETS[name]
 
 
-def _models_label(models_dir: Path) -> str:
-    """How dataset_info.json names a models folder: relative to the repository when it is one of
-    the project's texture sets (a clone elsewhere names it alike), else as given."""
+def _texture_set_labels() -> dict[str, str]:
+    """Texture set name -> how dataset_info.json names its folder: relative to the repository
+    (a clone elsewhere names it alike)."""
     from mv6d.data.models import TEXTURE_SETS
 
-    for path in TEXTURE_SETS.values():
+    return {name: f"assets/{path.name}" for name, path in TEXTURE_SETS.items()}
+
+
+def models_label(models_dir: Path) -> str:
+    """How dataset_info.json names a models folder: one of :func:`_texture_set_labels` for the
+    project's texture sets, else the folder as given."""
+    from mv6d.data.models import TEXTURE_SETS
+
+    for name, path in TEXTURE_SETS.items():
         if Path(models_dir).resolve() == path.resolve():
-            return f"assets/{path.name}"
+            return _texture_set_labels()[name]
     return str(models_dir)
+
+
+def texture_set_of(label: str) -> str:
+    """The texture set name (``real``, ``procedural``) of a ``models`` label of dataset_info.json,
+    else the label itself (a user's models folder)."""
+    return {v: k for k, v in _texture_set_labels().items()}.get(str(label), str(label))
 
 
 def write_dataset_files(root: Path, rig: str, models_dir: Path) -> None:
@@ -148,7 +162,7 @@ def write_dataset_files(root: Path, rig: str, models_dir: Path) -> None:
     from mv6d.data.synth.rigs import RIGS
     from mv6d.geometry.camera import MVYCB_INTRINSICS
 
-    info = {"generator": "mv6d", "rig": rig, "rig_config": asdict(RIGS[rig]), "models": _models_label(models_dir)}
+    info = {"generator": "mv6d", "rig": rig, "rig_config": asdict(RIGS[rig]), "models": models_label(models_dir)}
     info_path = root / "dataset_info.json"
     if info_path.is_file():
         # completing a dataset must not mix scenes of two rigs or texture sets (e.g. after a default changed)

@@ -75,7 +75,7 @@ def farthest_point_sampling(points: np.ndarray, k: int, start_point: np.ndarray)
     # (N, 3) difference and a sum over its rows cost several times more. (dx^2 + dy^2) + dz^2 adds
     # in the order of np.sum over a row, so the distances, and the picks, are bit for bit the same.
     cols = [np.ascontiguousarray(pts[:, a]) for a in range(3)]
-    dist_sq = np.zeros(len(pts))
+    dist_sq = np.empty(len(pts))
     new = np.empty(len(pts))
     term = np.empty(len(pts))
 
