@@ -96,6 +96,7 @@ def run_inference(
         object_refiner=getattr(model, "object_refiner", None),
         point_features=torch.cat([batch.rgb_points[0], batch.normals[0]], dim=-1),
         should_stop=should_stop,
+        class_obj_ids=getattr(getattr(model, "cfg", None), "classes", None),
     )
     trace.timings_ms = {"network": network_ms, **trace.timings_ms}
     trace.timings_ms["total"] += network_ms

@@ -541,8 +541,8 @@ def test_bad_arguments_are_rejected(data):
         _dataset(root, ALL_POINTS, split="val")
     with pytest.raises(ValueError, match="view_lists\\[2\\] must hold lists of 2 views"):
         MultiViewDataset(root, "train", KEYPOINTS, {2: [(0, 1, 2)]}, ALL_POINTS)
-    with pytest.raises(ValueError, match="obj_id must be one of the classes"):
-        keypoints_by_obj_id({12: np.zeros((9, 3))})
+    with pytest.raises(ValueError, match="obj_ids must be ints >= 1"):
+        keypoints_by_obj_id({0: np.zeros((9, 3))})
     with pytest.raises(ValueError, match=r"shape \(9, 3\)"):
         keypoints_by_obj_id({1: np.zeros((8, 3))})
     with pytest.raises(ValueError, match="cameras must be 'true' or 'nominal'"):

@@ -371,7 +371,7 @@ def test_run_inference_rejects_bad_arguments(rendered_sample):
         def forward(self, batch):
             return StandInOutput(batch.labels.float(), batch.centre_offsets, batch.keypoint_offsets)
 
-    with pytest.raises(ValueError, match=r"seg_logits must have shape \(1800, 12\), got \(1800,\)"):
+    with pytest.raises(ValueError, match=r"seg_logits must have shape \(1800, N\), got \(1800,\)"):
         run_inference(Broken(), sample, KEYPOINTS, radii, CFG)
 
 
@@ -384,8 +384,10 @@ def test_bad_inputs_are_rejected():
     p = scene.points
     with pytest.raises(ValueError, match=r"points must have shape \(N, 3\)"):
         poses_from_predictions(p[:, :2], logits, c_off, k_off, MODEL_KEYPOINTS, CFG, RADII)
-    with pytest.raises(ValueError, match=r"seg_logits must have shape \(70, 12\), got \(70, 5\)"):
-        poses_from_predictions(p, logits[:, :5], c_off, k_off, MODEL_KEYPOINTS, CFG, RADII)
+    with pytest.raises(ValueError, match=r"seg_logits must have shape \(70, N\), got \(60, 12\)"):
+        poses_from_predictions(p, logits[:60], c_off, k_off, MODEL_KEYPOINTS, CFG, RADII)
+    with pytest.raises(ValueError, match=r"seg_logits has 5 classes, so class_obj_ids must list 4, got \(1, 2, 3\)"):
+        poses_from_predictions(p, logits[:, :5], c_off, k_off, MODEL_KEYPOINTS, CFG, RADII, class_obj_ids=(1, 2, 3))
     with pytest.raises(ValueError, match=r"keypoint_offsets must have shape \(70, 8, 3\)"):
         poses_from_predictions(p, logits, c_off, k_off[:, :7], MODEL_KEYPOINTS, CFG, RADII)
     bad = c_off.copy()

@@ -380,44 +380,57 @@ def test_bop_folder_missing_object_is_named(tmp_path):
     for i in range(1, 12):
         if i != 9:
             (d / f"obj_{i:06d}.ply").symlink_to(DEFAULT_MODELS_DIR / f"obj_{i:06d}.ply")
-    with pytest.raises(ValueError, match=r"lacks obj_id 9 \(010_potted_meat_can\)"):
+    with pytest.raises(ValueError, match=r"lacks the mesh of obj_id 9 \(010_potted_meat_can\)"):
         load_object_models(d)
     with pytest.raises(ValueError, match="010_potted_meat_can"):
         load_object_model(9, d)
-    # Without points and keypoints files they are computed, the same as shipped.
+    # Without points and keypoints files they are computed, the same as shipped, and cached
+    # beside the models: the second load reads them.
     m = load_object_model(4, d)
     shipped4 = load_object_model(4)
     np.testing.assert_allclose(m.points, shipped4.points, atol=1e-6)
     np.testing.assert_allclose(m.keypoints, shipped4.keypoints, atol=1e-6)
+    assert (d / "obj_000004_points.xyz").is_file() and list(json.loads((d / "keypoints.json").read_text())) == ["4"]
+    load_object_model(6, d)
+    assert list(json.loads((d / "keypoints.json").read_text())) == ["4", "6"]
+    (d / "obj_000004_points.xyz").write_text("1 2 3\n")  # the cached file is what is read
+    with pytest.raises(ValueError, match=r"obj_000004_points.xyz must have shape \(N, 3\) with N >= 4"):
+        load_object_model(4, d)
 
 
-def test_bop_folder_must_be_centred(tmp_path):
+def test_bop_folder_keeps_its_own_frame(tmp_path):
+    """A BOP model off its bounding-box centre stays in its frame (its poses refer to it); the
+    centre keypoint is the bounding-box centre."""
     mesh = _coloured_box()
     mesh.apply_translation([0.01, 0.0, 0.0])
     save_model_ply(tmp_path / "obj_000001.ply", mesh)
     (tmp_path / "models_info.json").write_text(json.dumps({"1": {"diameter": 1.0}}))
-    with pytest.raises(ValueError, match="centred"):
-        load_object_model(1, tmp_path)
-    (tmp_path / "models_info.json").write_text(json.dumps({"1": {"name": "011_banana"}, "2": {}}))
-    with pytest.raises(ValueError, match="must be 002_master_chef_can"):
-        load_object_model(1, tmp_path)
+    m = load_object_model(1, tmp_path)
+    assert m.name == "obj_000001"
+    np.testing.assert_allclose(m.keypoints[-1], [0.01, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(m.mesh.bounds.mean(axis=0), [0.01, 0.0, 0.0], atol=1e-6)
 
 
 def test_bop_folder_numbering(tmp_path):
-    """Named entries are found by name; a larger unnamed folder (e.g. BOP's YCB-V) is refused."""
+    """Any BOP ids and any number of objects: a folder is read with its own ids and names."""
     src = DEFAULT_MODELS_DIR / "obj_000004.ply"
-    (tmp_path / "obj_000015.ply").symlink_to(src)
-    (tmp_path / "obj_000015_points.xyz").symlink_to(DEFAULT_MODELS_DIR / "obj_000004_points.xyz")
-    (tmp_path / "models_info.json").write_text(json.dumps({"15": {"name": "005_tomato_soup_can"}}))
-    m = load_object_model(4, tmp_path)
-    np.testing.assert_array_equal(m.mesh.vertices, load_object_model(4).mesh.vertices)
-    assert m.obj_id == 4 and m.t_obj_ycb is None
-    np.testing.assert_array_equal(m.points, load_object_model(4).points)
-    with pytest.raises(ValueError, match=r"lacks obj_id 1 \(002_master_chef_can\), 2"):
-        load_object_models(tmp_path)
-    (tmp_path / "models_info.json").write_text(json.dumps({str(i): {} for i in range(1, 22)}))
-    with pytest.raises(ValueError, match="21 unnamed objects"):
+    for obj_id in (15, 3, 30):
+        (tmp_path / f"obj_{obj_id:06d}.ply").symlink_to(src)
+        (tmp_path / f"obj_{obj_id:06d}_points.xyz").symlink_to(DEFAULT_MODELS_DIR / "obj_000004_points.xyz")
+    info = {"15": {"name": "005_tomato_soup_can", "symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 0]}]},
+            "3": {}, "30": {"name": "thirty"}}  # fmt: skip
+    (tmp_path / "models_info.json").write_text(json.dumps(info))
+    models = load_object_models(tmp_path)
+    assert [(m.obj_id, m.name, m.symmetric) for m in models] == [
+        (3, "obj_000003", False), (15, "005_tomato_soup_can", True), (30, "thirty", False)
+    ]  # fmt: skip
+    np.testing.assert_array_equal(models[1].mesh.vertices, load_object_model(4).mesh.vertices)
+    np.testing.assert_array_equal(models[1].points, load_object_model(4).points)
+    with pytest.raises(ValueError, match=r"no entry for obj_id 4 \(it lists 3, 15, 30\)"):
         load_object_model(4, tmp_path)
+    (tmp_path / "models_info.json").write_text(json.dumps({"x1": {}}))
+    with pytest.raises(ValueError, match="keys must be obj_ids >= 1, got 'x1'"):
+        load_object_models(tmp_path)
 
 
 def test_bad_folder_and_bad_id(tmp_path):
@@ -429,3 +442,5 @@ def test_bad_folder_and_bad_id(tmp_path):
     for bad in (0, 12, 1.0, True):
         with pytest.raises(ValueError, match="obj_id"):
             load_object_model(bad)
+    with pytest.raises(ValueError, match="google_16k tree holds the obj_ids 1..11"):
+        load_object_model(12, REAL_TEXTURES_DIR)

@@ -442,6 +442,15 @@ def test_train_objects_extends_its_crop_cache_and_warm_starts(tmp_path):
     assert set(grown.scene_ids.tolist()) == {0, 1}
     kept = grown.subset(np.flatnonzero(grown.scene_ids == 0))  # scene 0 was not rebuilt
     np.testing.assert_array_equal(kept.points, first.points)
+    # A second root adds its own cached crops, and the run counts both roots' scenes.
+    other = write_tiny_dataset(tmp_path / "other", scene_ids=(3, 4, 9))
+    assert train_objects(checkpoint=base, scenes=2, extra_data=(other,), **kw) == 0
+    extra = ObjectCropSet.load(out / "crops_train_1.npz")
+    assert set(extra.scene_ids.tolist()) == {3, 4}
+    assert load_checkpoint(out / "checkpoint.pt")["extra"]["object_net"]["train_scenes"] == 4
+    with pytest.raises(SystemExit, match="has no training scenes"):
+        empty = write_tiny_dataset(tmp_path / "empty", scene_ids=(9,))
+        train_objects(checkpoint=base, extra_data=(empty,), **kw)
     with pytest.raises(SystemExit, match="--warm-start needs an object_net"):
         train_objects(checkpoint=base, warm_start=True, **kw)
     trained = out / "checkpoint.pt"

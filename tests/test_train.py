@@ -22,7 +22,7 @@ import tyro
 
 from mv6d.cli.train import train as cli_train
 from mv6d.data import format as fmt
-from mv6d.data.dataset import LoaderConfig, MultiViewDataset
+from mv6d.data.dataset import ConcatMultiViewDataset, LoaderConfig, MultiViewDataset
 from mv6d.data.models import load_object_models, save_model_ply
 from mv6d.geometry.se3 import make_transform, rotvec_to_matrix
 from mv6d.pose.voting import InferenceConfig
@@ -319,6 +319,38 @@ def test_run_files_and_refusals(three_view_data, tmp_path, tiny_presets):
     balanced = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, class_balance=0.5))
     with pytest.raises(ValueError, match=r"the training config differs in \['loss'\]"):
         train(balanced, resume=True)
+
+
+def test_extra_data_joins_the_training_set(three_view_data, tmp_path, tiny_presets):
+    other = tmp_path / "other"
+    shutil.copytree(three_view_data, other)
+    cfg = dataclasses.replace(_resume_config(three_view_data, tmp_path / "run"), steps=2, eval_every=0)
+    train(dataclasses.replace(cfg, extra_data=(other,)))
+    config = json.loads((cfg.out / CONFIG_NAME).read_text())
+    assert config["steps_per_epoch"] == 6  # twice the 3 steps of one root
+    assert config["train_config"]["extra_data"] == [str(other)]
+
+    # The second root's items are its own scenes, drawn with another seed.
+    models = load_object_models(three_view_data / "models")
+    loader = LoaderConfig(points_per_view=64, seed=1)
+    parts = [MultiViewDataset(root, "train", models, [(0, 1, 2)], dataclasses.replace(loader, seed=1 + i))
+             for i, root in enumerate((three_view_data, other))]  # fmt: skip
+    joined = ConcatMultiViewDataset(parts)
+    assert len(joined) == 2 * len(parts[0]) and joined.item_view_counts == 2 * parts[0].item_view_counts
+    joined.set_epoch(3)
+    assert parts[0].epoch == parts[1].epoch == 3
+    first, second = joined[0], joined[len(parts[0])]
+    assert first.scene_id == second.scene_id
+    assert not torch.equal(first.points, second.points)
+
+    # A root of another rig is refused, naming both.
+    scene = fmt.scene_dir(other, fmt.load_split_json(other)["train"][0])
+    cameras = json.loads((scene / "scene_camera.json").read_text())
+    (scene / "scene_camera.json").write_text(json.dumps(dict(list(cameras.items())[:2])))
+    with pytest.raises(ValueError, match=r"extra data folder .*other has 2 cameras per scene, .* has 3"):
+        resolve_config(dataclasses.replace(cfg, extra_data=(other,)))
+    with pytest.raises(ValueError, match="extra data folder .*nowhere has no split.json"):
+        resolve_config(dataclasses.replace(cfg, extra_data=(tmp_path / "nowhere",)))
 
 
 def test_init_from_starts_a_new_run_from_a_checkpoints_weights(three_view_data, tmp_path, tiny_presets, capsys):

@@ -32,6 +32,7 @@ import viser
 from mv6d.data.camera_noise import CameraPoseNoise
 from mv6d.data.format import SceneRecord
 from mv6d.data.models import ObjectModel
+from mv6d.data.objects import CLASS_OBJ_IDS
 from mv6d.pipeline import SceneRun
 from mv6d.pose.voting import RunCancelled
 from workbench import actions
@@ -132,6 +133,7 @@ class Workbench:
         self.drawing = SceneDrawing(
             server, self.models, pipeline.info.keypoints, pipeline.camera_poses,
             on_drag=lambda view, T: self.act(actions.drag_camera, view, T), on_error=self._on_error,
+            classes=pipeline.model.cfg.classes if hasattr(pipeline.model, "cfg") else CLASS_OBJ_IDS,
         )  # fmt: skip
         self.controls = Controls(self, self._state, has_refiner)
         for panel in extra_panels:

@@ -16,7 +16,7 @@ the reference camera (``T_world_ref @ T_ref_cam_given``).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -25,7 +25,7 @@ import viser
 from mv6d.data.camera_noise import base_camera_poses
 from mv6d.data.format import SceneRecord
 from mv6d.data.models import ObjectModel
-from mv6d.data.objects import CLASS_OBJ_IDS, label_of_obj_id
+from mv6d.data.objects import CLASS_OBJ_IDS
 from mv6d.geometry.se3 import (
     compose,
     quat_wxyz_to_matrix,
@@ -34,10 +34,10 @@ from mv6d.geometry.se3 import (
 )
 from mv6d.pipeline import SceneRun
 from workbench.layers import (
-    CLASS_COLOURS,
     cluster_points,
     decimate_mesh,
     metrics_markdown,
+    object_colour,
     point_colours,
     pose_to_viser,
     raw_view_cloud,
@@ -90,6 +90,7 @@ class SceneDrawing:
         camera_poses: str,
         on_drag: Callable[[int, np.ndarray], None],
         on_error: Callable[[BaseException], None],
+        classes: Sequence[int] = CLASS_OBJ_IDS,
     ) -> None:
         """
         Args:
@@ -99,7 +100,10 @@ class SceneDrawing:
             camera_poses: base of the given poses, "true" or "nominal" (where the gizmo starts).
             on_drag: ``(camera, (4, 4) world pose)`` when the gizmo is dragged (viser's thread).
             on_error: gets the exceptions of the gizmo's callback.
+            classes: the network's classes (``ModelConfig.classes``): the objects drawn, in
+                label order (their colours).
         """
+        self.classes = tuple(classes)
         self.server = server
         self.models = models
         self.keypoints = dict(keypoints)
@@ -200,7 +204,7 @@ class SceneDrawing:
                 )
                 raw.points, raw.colors = pts, cols
             present = {int(o): k for k, o in enumerate(scene.obj_ids)}
-            for obj_id in CLASS_OBJ_IDS:
+            for obj_id in self.classes:
                 for kind in ("gt", "pred"):
                     mesh = self._mesh_node(kind, obj_id)
                     if mesh is None:
@@ -225,7 +229,7 @@ class SceneDrawing:
         key = f"/meshes/{kind}/obj{obj_id}"
         if key not in self.nodes:
             vertices, faces = decimate_mesh(model.mesh.vertices, model.mesh.faces, cell_m=_SOLID_CELL_M)
-            colour = tuple(int(c) for c in CLASS_COLOURS[label_of_obj_id(obj_id)])
+            colour = object_colour(self.classes, obj_id)
             # No shadows: they cost most of a frame in software WebGL and show nothing here.
             if kind == "gt":
                 # Lines are what software WebGL draws slowest (an 8 mm wireframe of the 11 objects
@@ -261,7 +265,7 @@ class SceneDrawing:
                 colour = _REFERENCE if v in result.view_list[:1] else (_TRUE if v in result.view_list else _UNUSED)
                 self.nodes[f"/cameras/true/view{v}"].color = colour
             errors = {r.obj_id: r.errors for r in result.results}
-            for obj_id in CLASS_OBJ_IDS:
+            for obj_id in self.classes:
                 obj = result.trace.objects[obj_id]
                 mesh = self._mesh_node("pred", obj_id)
                 label = self.nodes[f"/labels/obj{obj_id}"]
@@ -291,7 +295,7 @@ class SceneDrawing:
 
     def _selected_objects(self, state: WorkbenchState, result: SceneRun) -> list[int]:
         if state.selected_object == ALL_OBJECTS:
-            return [o for o in CLASS_OBJ_IDS if result.trace.objects[o].found]
+            return [o for o in self.classes if result.trace.objects[o].found]
         return [o for o, m in self.models.items() if m.name == state.selected_object]
 
     def _draw_display(self, state: WorkbenchState, result: SceneRun) -> None:
@@ -299,13 +303,13 @@ class SceneDrawing:
         scn = self.server.scene
         wire = state.gt_style == "wireframe"
         if wire != self._wire:
-            for obj_id in CLASS_OBJ_IDS:
+            for obj_id in self.classes:
                 mesh = self._mesh_node("gt", obj_id)
                 if mesh is not None:
                     mesh.vertices, mesh.faces = self._gt_shapes[obj_id]["wireframe" if wire else "translucent"]
                     mesh.wireframe = wire
                     mesh.opacity = None if wire else 0.35
-                    mesh.color = _WIRE if wire else tuple(int(c) for c in CLASS_COLOURS[label_of_obj_id(obj_id)])
+                    mesh.color = _WIRE if wire else object_colour(self.classes, obj_id)
             self._wire = wire
         colour_key = (id(result), state.colour_mode)
         if colour_key != self._colour_key:
@@ -329,7 +333,7 @@ class SceneDrawing:
             votes.visible = True
         elif "/votes/lines" in self.nodes:
             self.nodes["/votes/lines"].visible = False
-        pred, pred_c, gt, gt_c = cluster_points(result.trace, result.sample, self.keypoints, selected or list(CLASS_OBJ_IDS))
+        pred, pred_c, gt, gt_c = cluster_points(result.trace, result.sample, self.keypoints, selected or list(self.classes))
         for name, pts, cols, shape in (("pred", pred, pred_c, "circle"), ("gt", gt, gt_c, "diamond")):
             key = f"/clusters/{name}"
             if len(pts) == 0:

@@ -9,12 +9,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import cv2
 import numpy as np
 
 from mv6d.data.dataset import MultiViewSample
 from mv6d.data.format import SceneRecord
 from mv6d.data.models import NUM_KEYPOINTS
-from mv6d.data.objects import CLASS_OBJ_IDS, NUM_CLASSES
+from mv6d.data.objects import NUM_CLASSES
 from mv6d.geometry.camera import backproject_depth
 from mv6d.geometry.se3 import matrix_to_quat_wxyz, transform_points
 from mv6d.metrics import summarize
@@ -24,6 +25,8 @@ from mv6d.pose.voting import Trace
 __all__ = [
     "COLOUR_MODES",
     "CLASS_COLOURS",
+    "class_colours",
+    "object_colour",
     "KEYPOINT_COLOURS",
     "pose_to_viser",
     "point_colours",
@@ -47,7 +50,7 @@ CLASS_COLOURS: np.ndarray = np.array(
     ],
     dtype=np.uint8,
 )  # fmt: skip
-"""``(NUM_CLASSES, 3)`` colour of each segmentation label (0 = background)."""
+"""``(12, 3)`` colours of the segmentation labels 0 (background) .. 11 (``class_colours``)."""
 
 KEYPOINT_COLOURS: np.ndarray = np.array(
     [
@@ -64,6 +67,24 @@ VOTE_ERROR_MAX_M = 0.05
 _NO_TARGET = np.array([255, 0, 255], dtype=np.uint8)  # points with no true target (wrong class)
 
 assert CLASS_COLOURS.shape == (NUM_CLASSES, 3) and KEYPOINT_COLOURS.shape == (NUM_KEYPOINTS + 1, 3)
+
+
+def class_colours(num_classes: int) -> np.ndarray:
+    """``(num_classes, 3)`` uint8 colour of each label: ``CLASS_COLOURS``, then (for object sets
+    of more than 11 objects) hues spread by the golden angle, so neighbouring labels differ."""
+    if isinstance(num_classes, bool) or not isinstance(num_classes, (int, np.integer)) or num_classes < 1:
+        raise ValueError(f"num_classes must be an int >= 1, got {num_classes!r}")
+    extra = max(0, int(num_classes) - len(CLASS_COLOURS))
+    hue = (np.arange(extra) * 0.381966 + 0.13) % 1.0
+    hsv = np.stack([hue * 179, np.full(extra, 200), np.full(extra, 230)], axis=1).astype(np.uint8)[None]
+    more = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0] if extra else np.zeros((0, 3), np.uint8)
+    return np.concatenate([CLASS_COLOURS, more])[:num_classes]
+
+
+def object_colour(trace_classes: Sequence[int], obj_id: int) -> tuple[int, int, int]:
+    """The colour of an object's class in a list of classes (``ModelConfig.classes``)."""
+    label = list(trace_classes).index(obj_id) + 1
+    return tuple(int(c) for c in class_colours(len(trace_classes) + 1)[label])
 
 
 def pose_to_viser(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -102,7 +123,7 @@ def vote_errors(trace: Trace, sample: MultiViewSample) -> np.ndarray:
     true_kp = points[:, None, :] + sample.keypoint_offsets.double().numpy()  # (N, 8, 3)
     labels_gt = sample.labels.numpy()
     errors = np.full(n, np.nan)
-    for c, obj_id in enumerate(CLASS_OBJ_IDS, start=1):
+    for c, obj_id in enumerate(trace.objects, start=1):  # the trace lists the classes in order
         obj = trace.objects[obj_id]
         seg = np.flatnonzero(obj.point_mask)
         if seg.size == 0:
@@ -126,10 +147,11 @@ def point_colours(result: SceneRun, mode: str) -> np.ndarray:
     trace, sample = result.trace, result.sample
     if mode == "RGB":
         return np.clip(np.round(sample.rgb_points.numpy() * 255.0), 0, 255).astype(np.uint8)
+    colours = class_colours(len(trace.objects) + 1)
     if mode == "predicted class":
-        return CLASS_COLOURS[trace.labels]
+        return colours[trace.labels]
     if mode == "GT class":
-        return CLASS_COLOURS[sample.labels.numpy()]
+        return colours[sample.labels.numpy()]
     if mode == "correct / incorrect":
         correct = trace.labels == sample.labels.numpy()
         return np.where(correct[:, None], np.array([40, 190, 70], np.uint8), np.array([220, 30, 30], np.uint8))

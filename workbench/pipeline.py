@@ -22,7 +22,7 @@ import torch
 from mv6d.data.camera_noise import CAMERA_SOURCES, CameraPoseNoise, CameraSource, base_camera_poses
 from mv6d.data.dataset import LoaderConfig, MultiViewSample
 from mv6d.data.format import SceneRecord
-from mv6d.data.objects import ModelInfo
+from mv6d.data.objects import CLASS_OBJ_IDS, ModelInfo
 from mv6d.pose.voting import InferenceConfig
 from mv6d.pipeline import RunSettings, SceneRun, run_scene
 
@@ -67,7 +67,8 @@ class ScenePipeline:
         self.info = info
         self.inference_cfg = inference_cfg
         self.camera_poses = camera_poses
-        self.loader_cfg = LoaderConfig(points_per_view=points_per_view, seed=0)
+        classes = getattr(getattr(model, "cfg", None), "classes", CLASS_OBJ_IDS)
+        self.loader_cfg = LoaderConfig(points_per_view=points_per_view, seed=0, class_obj_ids=classes)
         self.scene: SceneRecord | None = None
         self._maps: OrderedDict[tuple[int, ...], torch.Tensor] = OrderedDict()
 

@@ -31,6 +31,7 @@ def eval_checkpoint(
     bop19: Path | None = None,
     plots: Path | None = None,
     models: Path | None = None,
+    symmetric: str = "bop",
     points_per_view: int | None = None,
     device: str = "cpu",
     threads: int | None = None,
@@ -64,6 +65,11 @@ def eval_checkpoint(
             BOP average recall (VSD, MSSD, MSPD) per object.
         plots: Folder for the accuracy-threshold curves (ADD-S and ADD(-S), 0..10 cm).
         models: Object models folder; default: DATA/models, else the project's assets/models.
+        symmetric: Which objects ADD(-S) scores with ADD-S: bop (those with a BOP symmetry field
+            in models_info.json; none of the MV-YCB objects), posecnn (the five symmetric YCB-V
+            classes of PoseCNN / PVN3D: 024_bowl, 036_wood_block, 051_large_clamp,
+            052_extra_large_clamp, 061_foam_brick, by name or YCB-V id), or obj_ids such as 13,16.
+            The JSON and the tables name the rule.
         points_per_view: Points drawn per view; default: the checkpoint's.
         device: cpu, cuda or cuda:N.
         threads: torch CPU threads (default: torch's choice).
@@ -103,7 +109,8 @@ def eval_checkpoint(
     from mv6d.pose.voting import InferenceConfig
     from mv6d.pipeline import RunSettings
     from mv6d.train.checkpoint import load_checkpoint, load_model
-    from mv6d.data.objects import model_info
+    from mv6d.data.objects import model_info, parse_symmetry_rule, symmetry_rule_name
+    from mv6d.eval.runner import check_objects_known
 
     if threads is not None:
         torch.set_num_threads(threads)
@@ -117,6 +124,7 @@ def eval_checkpoint(
             "object_refine_steps": object_refine_steps,
         }
         inference_cfg = InferenceConfig(**{k: v for k, v in overrides.items() if v is not None})
+        symmetry_rule = parse_symmetry_rule(symmetric)
     except ValueError as exc:
         raise SystemExit(f"mv6d eval: {exc}") from None
     model, cfg = load_model(checkpoint, map_location=device)
@@ -125,10 +133,14 @@ def eval_checkpoint(
     step = stored.get("step")
     del stored
     models_dir = models if models is not None else dataset_models_dir(data)
-    object_models = load_object_models(models_dir)
-    info = model_info(object_models)
+    try:
+        object_models = load_object_models(models_dir)
+        info = model_info(object_models, symmetry_rule)
+        check_objects_known(Path(data), ids, cfg.classes, {m.obj_id for m in object_models})
+    except ValueError as exc:
+        raise SystemExit(f"mv6d eval: {exc}") from None
     run_settings = RunSettings(
-        loader=LoaderConfig(points_per_view=points_per_view or cfg.points_per_view),
+        loader=LoaderConfig(points_per_view=points_per_view or cfg.points_per_view, class_obj_ids=cfg.classes),
         cameras=cameras,
         noise=CameraPoseNoise(sigma_t_m=camera_noise_mm / 1000.0),
         inference=inference_cfg,
@@ -137,6 +149,7 @@ def eval_checkpoint(
     doc = evaluate_scenes(
         model, Path(data), ids, methods, counts, info, MethodSettings(run_settings),
         checkpoint=str(checkpoint), split=split, notes={"pvn3d": single, "cosypose": single, "cosypose-unknown": single, "mv6d-unknown": single}, progress=progress,
+        symmetric_rule=symmetry_rule_name(symmetry_rule),
     )  # fmt: skip
     print(format_document(doc))
     if json is not None:

@@ -10,6 +10,7 @@ from typing import Literal
 def train(
     config: str = "cpu",
     data: Path = Path("data/mv-ycb-fixcam"),
+    extra_data: tuple[Path, ...] = (),
     out: Path = Path("runs/fixcam"),
     steps: int = 10000,
     resume: bool = False,
@@ -48,6 +49,8 @@ def train(
     Args:
         config: Network preset: "paper" (the paper's sizes, for GPUs) or "cpu" (small).
         data: Dataset root written by ``mv6d generate``.
+        extra_data: More dataset roots of the same rig whose training scenes join DATA's (e.g.
+            the same rig rendered with the other texture set); evaluation reads DATA only.
         out: Run folder; it must not hold a checkpoint unless --resume is given.
         steps: Optimiser steps of the whole run (a resumed run may raise it).
         resume: Continue the run in OUT exactly where its checkpoint stopped.
@@ -100,6 +103,9 @@ def train(
         raise SystemExit(f"mv6d train: unknown config {config!r}; choose one of {sorted(MODEL_PRESETS)}")
     if not Path(data).is_dir():
         raise SystemExit(f"mv6d train: data folder {data} does not exist (write one with `mv6d generate`)")
+    for extra in extra_data:
+        if not Path(extra).is_dir():
+            raise SystemExit(f"mv6d train: extra data folder {extra} does not exist")
     checkpoint = Path(out) / CHECKPOINT_NAME
     if resume and not checkpoint.is_file():
         raise SystemExit(f"mv6d train: cannot resume, {checkpoint} does not exist")
@@ -111,7 +117,7 @@ def train(
         )
     try:
         cfg = TrainConfig(
-            data=Path(data), out=Path(out), model=config, steps=steps, base_lr=base_lr, max_lr=max_lr,
+            data=Path(data), extra_data=tuple(Path(p) for p in extra_data), out=Path(out), model=config, steps=steps, base_lr=base_lr, max_lr=max_lr,
             cycle_steps=cycle_steps, base_batch_size=batch_size, view_counts=view_counts,
             points_per_view=points_per_view, augment=augment, camera_poses=camera_poses, models_dir=models,
             eval_every=eval_every, eval_scenes=eval_scenes, checkpoint_every=checkpoint_every, log_every=log_every,
@@ -122,12 +128,15 @@ def train(
                 class_balance=class_balance, image_seg_weight=image_seg_weight,
             ),
         )  # fmt: skip
-        resolve_config(cfg)  # data layout and rig
+        resolved = resolve_config(cfg)  # data layout and rig
         if init_from is not None and not resume:
-            from mv6d.model.config import model_config
+            from mv6d.data.models import load_object_models
             from mv6d.train.checkpoint import load_model
+            from mv6d.train.trainer import network_config_for
 
-            load_model(init_from, expected_cfg=model_config(config))  # unreadable, or another network
+            # unreadable, or another network (preset or object set)
+            obj_ids = [m.obj_id for m in load_object_models(resolved.models_dir)]
+            load_model(init_from, expected_cfg=network_config_for(config, obj_ids))
     except ValueError as exc:
         raise SystemExit(f"mv6d train: {exc}") from None
     path = run_training(cfg, resume=resume)

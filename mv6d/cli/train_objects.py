@@ -10,6 +10,7 @@ from typing import Literal
 def train_objects(
     checkpoint: Path = Path("assets/checkpoints/mv6d_cpu_movingcam.pt"),
     data: Path = Path("data/mv-ycb-movingcam"),
+    extra_data: tuple[Path, ...] = (),
     out: Path = Path("runs/objects"),
     epochs: int = 30,
     batch_size: int = 64,
@@ -42,6 +43,9 @@ def train_objects(
         checkpoint: A trained point-wise checkpoint (``mv6d train``); its object network, if any,
             is replaced.
         data: Dataset root written by ``mv6d generate`` (its training scenes give the crops).
+        extra_data: More dataset roots whose training scenes give crops too (e.g. the same rig
+            rendered with the other texture set; their crops are cached as crops_train_1.npz,
+            ...); the test crops come from DATA.
         out: Output folder.
         epochs: Passes over the training crops (each pass redraws every crop).
         batch_size: Crops per step.
@@ -91,9 +95,12 @@ def train_objects(
         base_model, cfg = load_model(checkpoint)
         train_cfg = ObjectTrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, amp=amp)
         jitter = CropJitter(keep_min=keep_min, leak_max=leak_max, cut_prob=cut_prob)
-        split = load_split_json(data)
-        if not split["train"]:
-            raise ValueError(f"{data} has no training scenes")
+        roots = (Path(data), *(Path(p) for p in extra_data))
+        splits = [load_split_json(root) for root in roots]
+        for root, root_split in zip(roots, splits):
+            if not root_split["train"]:
+                raise ValueError(f"{root} has no training scenes")
+        split = splits[0]
         if eval_every < 1 or test_scenes < 0 or workers < 0 or (scenes is not None and scenes < 1):
             raise ValueError("--eval-every must be >= 1, --test-scenes >= 0, --workers >= 0 and --scenes >= 1")
         if refiner and cfg.object_net is None:
@@ -104,27 +111,33 @@ def train_objects(
         torch.set_num_threads(threads)
     torch.manual_seed(seed)
     obj_models = load_object_models(models if models is not None else dataset_models_dir(data))
+    unknown = sorted(set(cfg.classes) - {m.obj_id for m in obj_models})
+    if unknown:
+        raise SystemExit(f"mv6d train-objects: the models lack obj_ids {unknown} of the network's classes {cfg.classes}")
     radius = {m.obj_id: m.diameter_m / 2 for m in obj_models}
     keypoints = {m.obj_id: m.keypoints for m in obj_models}
     out.mkdir(parents=True, exist_ok=True)
 
-    def crops(which: str, ids: list[int]) -> ObjectCropSet:
-        path = out / f"crops_{which}.npz"
+    def crops(which: str, ids: list[int], root_index: int = 0) -> ObjectCropSet:
+        path = out / f"crops_{which}{f'_{root_index}' if root_index else ''}.npz"
         cached = ObjectCropSet.load(path) if path.is_file() else None
         have = set() if cached is None else set(cached.scene_ids.tolist())
         missing = [i for i in ids if i not in have]
         if not missing:
             return cached.subset(np.flatnonzero(np.isin(cached.scene_ids, ids)))
-        dataset = crop_dataset(data, which, missing, obj_models, cfg.points_per_view, seed)
+        dataset = crop_dataset(
+            roots[root_index], which, missing, obj_models, cfg.points_per_view, seed + root_index, cfg.classes
+        )
         built = build_crop_set(dataset, radius, progress=progress, workers=workers)
         result = built if cached is None else ObjectCropSet.concatenate([cached, built])
         result.save(path)
         return result.subset(np.flatnonzero(np.isin(result.scene_ids, ids)))
 
-    train_ids = split["train"][:scenes] if scenes is not None else split["train"]
-    train_crops = crops("train", train_ids)
+    train_ids = [s["train"][:scenes] if scenes is not None else s["train"] for s in splits]
+    train_crops = ObjectCropSet.concatenate([crops("train", ids, i) for i, ids in enumerate(train_ids)])
+    num_train_scenes = sum(len(ids) for ids in train_ids)
     test_crops = crops("test", split["test"][:test_scenes]) if test_scenes and split["test"] else None
-    print(f"{len(train_crops)} training crops from {len(train_ids)} scenes"
+    print(f"{len(train_crops)} training crops from {num_train_scenes} scenes"
           + (f", {len(test_crops)} test crops" if test_crops is not None else ""))
 
     part = "object_refiner" if refiner else "object_net"
@@ -143,19 +156,20 @@ def train_objects(
     def on_epoch(epoch: int, net: ObjectKeypointNet, row: dict) -> None:
         if test_crops is not None and (epoch % eval_every == 0 or epoch == epochs):
             scores = (
-                evaluate_object_net(coarse, test_crops, keypoints, refiner=net)
+                evaluate_object_net(coarse, test_crops, keypoints, refiner=net, classes=cfg.classes)
                 if coarse is not None
-                else evaluate_object_net(net, test_crops, keypoints)
+                else evaluate_object_net(net, test_crops, keypoints, classes=cfg.classes)
             )
             row.update({f"test_{k}": v for k, v in scores.items()})
         with log_path.open("a") as f:
             f.write(json.dumps(row) + "\n")
         print(json.dumps({k: round(v, 3) for k, v in row.items()}), flush=True)
         info = {"epoch": epoch, "of_epochs": epochs, "source": str(checkpoint), "data": str(data),
-                "train_scenes": len(train_ids), "train_crops": len(train_crops), "jitter": asdict(jitter), **row}  # fmt: skip
+                "extra_data": [str(r) for r in extra_data],
+                "train_scenes": num_train_scenes, "train_crops": len(train_crops), "jitter": asdict(jitter), **row}  # fmt: skip
         attach_object_net(checkpoint, out / "checkpoint.pt", net, net_cfg, info, part=part)
 
-    rotations = crop_rotations(train_crops, keypoints) if refiner else None
+    rotations = crop_rotations(train_crops, keypoints, cfg.classes) if refiner else None
     rows = train_object_net(
         net, train_crops, train_cfg, jitter, on_epoch=on_epoch, progress=progress, rotations=rotations
     )

@@ -40,12 +40,13 @@ from mv6d.data.augment import AugmentConfig, augment_rgb
 from mv6d.data.camera_noise import CameraPoseNoise, CameraSource, apply_camera_noise, base_camera_poses
 from mv6d.data.format import SceneRecord, load_scene, load_scene_camera, load_split_json, scene_dir, split_of
 from mv6d.data.models import NUM_KEYPOINTS, ObjectModel
-from mv6d.data.objects import keypoints_by_obj_id, label_of_obj_id
+from mv6d.data.objects import CLASS_OBJ_IDS, class_obj_ids, keypoints_by_obj_id, label_of_obj_id
 from mv6d.data.seeds import STREAMS, sample_seed_sequence
 from mv6d.geometry.fusion import DepthView, fuse_views
 from mv6d.geometry.se3 import compose, invert_transform, transform_points, validate_transform
 
 __all__ = [
+    "ConcatMultiViewDataset",
     "LoaderConfig",
     "MultiViewSample",
     "MultiViewBatch",
@@ -73,8 +74,12 @@ class LoaderConfig:
     """0: no label images; ``s >= 1``: every sample carries ``label_images``, the segmentation
     label of each view sampled at the centre pixel of every ``s x s`` block (the targets of the
     auxiliary image-segmentation loss, ``LossConfig.image_seg_weight``)."""
+    class_obj_ids: tuple[int, ...] = CLASS_OBJ_IDS
+    """The network's classes (``ModelConfig.classes``): label ``c`` is ``class_obj_ids[c - 1]``.
+    A scene object outside the list is refused with its obj_id named."""
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "class_obj_ids", class_obj_ids(self.class_obj_ids))
         if self.points_per_view is not None and (
             isinstance(self.points_per_view, bool) or not isinstance(self.points_per_view, (int, np.integer))
             or self.points_per_view < 1
@@ -236,9 +241,9 @@ def build_sample(
     Args:
         scene: the scene, e.g. from ``load_scene`` or ``read_bop_scene_as_multiview``.
         view_list: distinct view indices of ``scene``; the first one defines the reference frame.
-        keypoints: ``obj_id -> (9, 3)`` model keypoints (object frame, metres, centre last) for
-            every object of the scene (``keypoints_by_obj_id``).
-        cfg: point budget, depth cut, augmentation (applied when set).
+        keypoints: ``obj_id -> (9, 3)`` model keypoints (object frame, metres, centre last) of the
+            object set, which holds every object of the scene (``keypoints_by_obj_id``).
+        cfg: point budget, depth cut, augmentation (applied when set), the classes of the labels.
         seed_sequence: the sample's random stream (``sample_seed_sequence``).
         T_world_cam_given: ``(V, 4, 4)`` camera poses GIVEN to the model for the listed views,
             in list order (``mv6d.data.camera_noise.given_camera_poses``); the points are fused
@@ -254,7 +259,7 @@ def build_sample(
     missing = [int(o) for o in scene.obj_ids if int(o) not in keypoints]
     if missing:
         raise ValueError(f"{where}: keypoints lack obj_ids {missing} of the scene")
-    labels_of_objects = np.array([label_of_obj_id(o) for o in scene.obj_ids], dtype=np.int64)
+    labels_of_objects = np.array([label_of_obj_id(o, cfg.class_obj_ids) for o in scene.obj_ids], dtype=np.int64)
 
     fuse_stream, _, augment_stream = seed_sequence.spawn(len(STREAMS))  # the noise is the caller's
     T_true = scene.T_world_cam[idx]
@@ -487,6 +492,28 @@ class MultiViewDataset(torch.utils.data.Dataset):
         )
         sample = build_sample(scene, local, self.keypoints, self.cfg, seeds, given)
         return dataclasses.replace(sample, view_list=tuple(view_list))
+
+
+class ConcatMultiViewDataset(torch.utils.data.ConcatDataset):
+    """Several :class:`MultiViewDataset` s as one training set (e.g. one rig rendered with two
+    texture sets): items in dataset order, with the ``item_view_counts`` and ``set_epoch`` a
+    ``ViewCountBatchSampler`` and the trainer use."""
+
+    def __init__(self, datasets: Sequence[MultiViewDataset]) -> None:
+        datasets = list(datasets)
+        if not datasets or not all(isinstance(d, MultiViewDataset) for d in datasets):
+            raise ValueError("datasets must be a non-empty list of MultiViewDataset")
+        super().__init__(datasets)
+
+    @property
+    def item_view_counts(self) -> list[int]:
+        """View count of each item, in item order."""
+        return [c for d in self.datasets for c in d.item_view_counts]
+
+    def set_epoch(self, epoch: int) -> None:
+        """Select the epoch of every member dataset."""
+        for d in self.datasets:
+            d.set_epoch(epoch)
 
 
 def _pad_objects(values: list[torch.Tensor], fill: torch.Tensor) -> torch.Tensor:

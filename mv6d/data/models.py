@@ -1,16 +1,18 @@
-"""Object models of the 11 MV-YCB objects: geometry, metric points, keypoints and diameter.
+"""Object models: geometry, metric points, keypoints, diameter and symmetry of an object set.
 
-Two kinds of ``models_dir`` are read, and both give models in the same convention (metres, frame
-``obj`` with its origin at the bounding-box centre, axes those of the original YCB scan):
+Two kinds of ``models_dir`` are read, and both give models in metres:
 
-- a BOP models folder (``models_info.json`` + ``obj_{id:06d}.ply`` in millimetres), such as the
-  project's own ``assets/models`` written by ``scripts/build_models.py`` (procedural vertex
-  colours, see ``mv6d.data.textures``). Optional files, used where present:
-  ``obj_{id:06d}_points.xyz`` (metric points, mm, one ``x y z`` per line) and ``keypoints.json``
-  (``{"<obj_id>": [[x, y, z] * 9]}``, mm, 8 keypoints then the centre). The meshes must already
-  be centred at their bounding-box centre (within 1 mm). Objects are found by obj_id
-  (``YCB_OBJECTS`` index + 1), or by the ``name`` of the models_info entries where every entry
-  has one (so a folder with another numbering can be used once its entries are named).
+- a BOP models folder (``models_info.json`` + ``obj_{id:06d}.ply`` in millimetres): any number of
+  objects with any BOP ids (YCB-V numbers the drill 15; T-LESS has 30 objects), each in the
+  folder's own object frame (the frame of its ground-truth poses). The project's own
+  ``assets/models`` (written by ``scripts/build_models.py``, procedural vertex colours, see
+  ``mv6d.data.textures``) is one: the 11 MV-YCB objects, ids 1..11, centred at their
+  bounding-box centres. A models_info entry's ``name`` names its object (else
+  ``obj_{id:06d}``); ``symmetries_discrete`` / ``symmetries_continuous`` mark it symmetric.
+  Optional files: ``obj_{id:06d}_points.xyz`` (metric points, mm, one ``x y z`` per line) and
+  ``keypoints.json`` (``{"<obj_id>": [[x, y, z] * 9]}``, mm, 8 keypoints then the centre). Where
+  they are missing they are computed once and written beside the models (where the folder is
+  writable), so the next load is fast.
 - a YCB ``google_16k`` tree (``DIR/<name>/google_16k/textured.obj`` + ``texture_map.png``), the
   layout of the YCB downloads: the real scans with their UV texture, in metres in the original YCB
   frame. They are re-centred at the bounding-box centre; ``ObjectModel.t_obj_ycb`` records the
@@ -28,6 +30,8 @@ points by :func:`model_points`, keypoints by ``mv6d.pose.keypoints.object_keypoi
 from __future__ import annotations
 
 import json
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,6 +40,7 @@ import trimesh
 from scipy.spatial import ConvexHull, QhullError
 from scipy.spatial.distance import cdist
 
+from mv6d.io import write_json_atomic, write_text_atomic
 from mv6d.pose.keypoints import farthest_point_sampling, object_keypoints
 
 # BOP obj_id = index + 1 (the MV-YCB order).
@@ -66,21 +71,24 @@ DEFAULT_TEXTURES = "procedural"
 
 NUM_MODEL_POINTS = 3000  # metric points per model (YCB-Video's points.xyz has 2620)
 NUM_KEYPOINTS = 8
-_CENTRE_TOLERANCE_M = 1e-3
 
 
 @dataclass(frozen=True, eq=False)
 class ObjectModel:
-    """One object model in the ``obj`` frame (origin at the bounding-box centre), metres.
+    """One object model in its ``obj`` frame, metres.
 
     Attributes:
-        obj_id: BOP object id, 1..11.
-        name: YCB name, e.g. ``"002_master_chef_can"``.
+        obj_id: BOP object id (>= 1).
+        name: e.g. the YCB name ``"002_master_chef_can"``, or ``obj_{id:06d}`` for an unnamed
+            BOP entry.
         mesh: Render mesh, metres, with vertex colours or a UV texture.
         points: ``(M, 3)`` float64 fixed surface points for the metrics, metres.
-        keypoints: ``(9, 3)`` float64: 8 FPS keypoints, then the centre (origin) last, metres.
+        keypoints: ``(9, 3)`` float64: 8 FPS keypoints, then the bounding-box centre last
+            (the origin for the project's centred models), metres.
         diameter_m: Largest distance between two of ``points``, metres.
-        symmetric: Whether the folder declares a symmetry (False for all 11 MV-YCB objects).
+        symmetric: Whether the folder declares a BOP symmetry (``symmetries_discrete`` or
+            ``symmetries_continuous``; False for all 11 MV-YCB objects). Which objects the
+            ADD(-S) metric treats as symmetric is a separate rule (``mv6d.data.objects``).
         t_obj_ycb: ``(3,)`` translation from the original YCB scan frame to ``obj``, metres
             (``p_obj = p_ycb + t_obj_ycb``), or None where the folder does not record it.
     """
@@ -216,10 +224,8 @@ def save_model_ply(path: Path, mesh: trimesh.Trimesh, comment: str = "") -> None
 
 
 def _check_obj_id(obj_id: int) -> int:
-    if isinstance(obj_id, bool) or not isinstance(obj_id, (int, np.integer)):
-        raise ValueError(f"obj_id must be an int in 1..{len(YCB_OBJECTS)}, got {obj_id!r}")
-    if not 1 <= obj_id <= len(YCB_OBJECTS):
-        raise ValueError(f"obj_id must be in 1..{len(YCB_OBJECTS)}, got {obj_id}")
+    if isinstance(obj_id, bool) or not isinstance(obj_id, (int, np.integer)) or obj_id < 1:
+        raise ValueError(f"obj_id must be an int >= 1, got {obj_id!r}")
     return int(obj_id)
 
 
@@ -238,7 +244,7 @@ def models_dir_layout(models_dir: Path) -> str:
         return "google_16k"
     raise ValueError(
         f"models_dir {d} is neither a BOP models folder (models_info.json + obj_XXXXXX.ply) "
-        f"nor a YCB google_16k tree (<name>/google_16k/textured.obj for the 11 objects)"
+        f"nor a YCB google_16k tree (<name>/google_16k/textured.obj for the 11 MV-YCB objects)"
     )
 
 
@@ -261,6 +267,7 @@ def _keypoints_from_file(path: Path, obj_id: int, name: str) -> np.ndarray:
 
 def _finish(
     obj_id: int,
+    name: str,
     mesh: trimesh.Trimesh,
     points: np.ndarray | None,
     keypoints: np.ndarray | None,
@@ -273,7 +280,7 @@ def _finish(
         keypoints = object_keypoints(mesh, num_keypoints=NUM_KEYPOINTS, num_samples=10000, seed=0)
     return ObjectModel(
         obj_id=obj_id,
-        name=YCB_OBJECTS[obj_id - 1],
+        name=name,
         mesh=mesh,
         points=_readonly(points),
         keypoints=_readonly(keypoints),
@@ -283,59 +290,89 @@ def _finish(
     )
 
 
-def bop_file_ids(models_dir: Path, info: dict) -> dict[int, int | None]:
-    """The folder's obj_id of each of the 11 objects (None where the folder lacks it).
+def bop_object_ids(models_dir: Path) -> list[int]:
+    """The obj_ids of a BOP models folder's ``models_info.json``, ascending.
 
-    Where every models_info entry has a ``name``, objects are found by name, so a folder with
-    another numbering works once it is named; otherwise obj_id = ``YCB_OBJECTS`` index + 1. A
-    folder with more than 11 unnamed objects is refused: BOP's own YCB-V folder has 21 (its obj 11
-    is 019_pitcher_base, the drill is 15), and reading its ids 1..11 would give wrong objects.
+    Raises:
+        ValueError: a key that is not a positive integer, or an entry that is not an object
+            (the file and the key are named).
     """
-    if info and all(isinstance(e, dict) and "name" in e for e in info.values()):
-        by_name = {e["name"]: int(k) for k, e in info.items()}
-        return {i: by_name.get(name) for i, name in enumerate(YCB_OBJECTS, start=1)}
-    if len(info) > len(YCB_OBJECTS):
+    path = Path(models_dir) / "models_info.json"
+    info = _read_json(path)
+    if not isinstance(info, dict) or not info:
+        raise ValueError(f"{path} must map obj_ids to entries, got {type(info).__name__} with no objects")
+    ids = []
+    for key, entry in info.items():
+        if not (key.isdigit() and int(key) >= 1):
+            raise ValueError(f"{path}: keys must be obj_ids >= 1, got {key!r}")
+        if not isinstance(entry, dict):
+            raise ValueError(f"{path}: entry {key} must be an object, got {type(entry).__name__}")
+        ids.append(int(key))
+    return sorted(ids)
+
+
+def _bop_name(entry: dict, obj_id: int) -> str:
+    name = entry.get("name")
+    return name if isinstance(name, str) and name else f"obj_{obj_id:06d}"
+
+
+def _cache_beside(write: Callable[[], object], path: Path) -> None:
+    """Write a computed file beside the models; a read-only folder is left as it is."""
+    try:
+        write()
+    except OSError as exc:
+        warnings.warn(f"could not cache {path} ({exc}); it is computed again on every load", stacklevel=3)
+
+
+def _load_bop(models_dir: Path, obj_id: int, info: dict) -> ObjectModel:
+    if str(obj_id) not in info:
         raise ValueError(
-            f"{models_dir / 'models_info.json'} has {len(info)} unnamed objects, expected the 11 MV-YCB "
-            f"ones with obj_id = YCB_OBJECTS index + 1; renumber it or add a 'name' to every entry"
+            f"{models_dir / 'models_info.json'} has no entry for obj_id {obj_id} "
+            f"(it lists {', '.join(map(str, bop_object_ids(models_dir)))})"
         )
-    return {i: (i if str(i) in info else None) for i in range(1, len(YCB_OBJECTS) + 1)}
-
-
-def _load_bop(models_dir: Path, obj_id: int, file_id: int | None, info: dict) -> ObjectModel:
-    name = YCB_OBJECTS[obj_id - 1]
-    if file_id is None:
-        raise ValueError(f"{models_dir / 'models_info.json'} has no entry for obj_id {obj_id} ({name})")
-    entry = info[str(file_id)]
-    ply = models_dir / f"obj_{file_id:06d}.ply"
+    entry = info[str(obj_id)]
+    name = _bop_name(entry, obj_id)
+    ply = models_dir / f"obj_{obj_id:06d}.ply"
     if not ply.is_file():
         raise ValueError(f"{ply} is missing: the models folder lacks obj_id {obj_id} ({name})")
-    if "name" in entry and entry["name"] != name:
-        raise ValueError(
-            f"{models_dir / 'models_info.json'}: obj_id {obj_id} must be {name}, got {entry['name']!r}"
-        )
     mesh = trimesh.load(ply, process=False, force="mesh")
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise ValueError(f"{ply} holds no triangle mesh")
     mesh.apply_scale(1e-3)
     if mesh.visual.kind is None:
         raise ValueError(f"{ply} has neither vertex colours nor a texture")
-    centre = 0.5 * (mesh.bounds[0] + mesh.bounds[1])
-    if np.abs(centre).max() > _CENTRE_TOLERANCE_M:
-        raise ValueError(
-            f"{ply} must be centred at its bounding-box centre, got centre {np.round(centre * 1000, 2)} mm"
-        )
-    points_file = models_dir / f"obj_{file_id:06d}_points.xyz"
+    points_file = models_dir / f"obj_{obj_id:06d}_points.xyz"
     points = None
     if points_file.is_file():
         points = _check_points(np.loadtxt(points_file, ndmin=2) / 1000.0, str(points_file), min_count=4)
     kp_file = models_dir / "keypoints.json"
-    keypoints = _keypoints_from_file(kp_file, file_id, name) if kp_file.is_file() else None
+    kp_table = _read_json(kp_file) if kp_file.is_file() else {}
+    keypoints = _keypoints_from_file(kp_file, obj_id, name) if str(obj_id) in kp_table else None
     symmetric = bool(entry.get("symmetries_discrete")) or bool(entry.get("symmetries_continuous"))
     t = entry.get("t_obj_ycb")
     t_obj_ycb = None if t is None else np.asarray(t, dtype=np.float64) / 1000.0
-    return _finish(obj_id, mesh, points, keypoints, symmetric, t_obj_ycb)
+    model = _finish(obj_id, name, mesh, points, keypoints, symmetric, t_obj_ycb)
+    if points is None:
+        _cache_beside(lambda: write_text_atomic(points_file, _xyz_text(model.points * 1000.0)), points_file)
+    if keypoints is None:
+
+        def add_keypoints() -> None:
+            # Re-read: another process may have added its objects meanwhile.
+            table = _read_json(kp_file) if kp_file.is_file() else {}
+            table[str(obj_id)] = np.round(model.keypoints * 1000.0, 6).tolist()
+            write_json_atomic(kp_file, dict(sorted(table.items(), key=lambda kv: int(kv[0]))))
+
+        _cache_beside(add_keypoints, kp_file)
+    return model
+
+
+def _xyz_text(points_mm: np.ndarray) -> str:
+    return "".join(f"{x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in points_mm)
 
 
 def _load_google(models_dir: Path, obj_id: int) -> ObjectModel:
+    if obj_id > len(YCB_OBJECTS):
+        raise ValueError(f"a google_16k tree holds the obj_ids 1..{len(YCB_OBJECTS)} (YCB_OBJECTS), got {obj_id}")
     name = YCB_OBJECTS[obj_id - 1]
     path = _google_obj_path(models_dir, name)
     if not path.is_file():
@@ -352,22 +389,21 @@ def _load_google(models_dir: Path, obj_id: int) -> ObjectModel:
     points = None
     if points_file.is_file():
         points = _check_points(np.loadtxt(points_file, ndmin=2), str(points_file), min_count=4) + t_obj_ycb
-    return _finish(obj_id, mesh, points, keypoints, False, t_obj_ycb)
+    return _finish(obj_id, name, mesh, points, keypoints, False, t_obj_ycb)
 
 
 def load_object_model(obj_id: int, models_dir: Path | None = None) -> ObjectModel:
     """Load one object model.
 
     Args:
-        obj_id: BOP object id, 1..11 (``YCB_OBJECTS[obj_id - 1]``).
+        obj_id: BOP object id; in a google_16k tree 1..11 (``YCB_OBJECTS[obj_id - 1]``).
         models_dir: A BOP models folder or a YCB google_16k tree (see the module docstring);
             None for the project's ``assets/models``.
     """
     obj_id = _check_obj_id(obj_id)
     d = Path(models_dir) if models_dir is not None else DEFAULT_MODELS_DIR
     if models_dir_layout(d) == "bop":
-        info = _read_json(d / "models_info.json")
-        return _load_bop(d, obj_id, bop_file_ids(d, info)[obj_id], info)
+        return _load_bop(d, obj_id, _read_json(d / "models_info.json"))
     return _load_google(d, obj_id)
 
 
@@ -378,10 +414,11 @@ def dataset_models_dir(data: Path | str) -> Path | None:
 
 
 def load_object_models(models_dir: Path | None = None) -> list[ObjectModel]:
-    """Load all 11 object models, in obj_id order (see :func:`load_object_model`).
+    """Load every object of a models folder, in obj_id order (see :func:`load_object_model`):
+    each entry of a BOP folder's ``models_info.json``, the 11 MV-YCB objects of a google_16k tree.
 
     Raises:
-        ValueError: if the folder is of neither kind, or lacks one of the 11 objects (named).
+        ValueError: if the folder is of neither kind, or lacks a listed object's files (named).
     """
     d = Path(models_dir) if models_dir is not None else DEFAULT_MODELS_DIR
     layout = models_dir_layout(d)
@@ -391,12 +428,8 @@ def load_object_models(models_dir: Path | None = None) -> list[ObjectModel]:
             raise ValueError(f"google_16k tree {d} lacks {', '.join(missing)}")
         return [_load_google(d, i) for i in range(1, len(YCB_OBJECTS) + 1)]
     info = _read_json(d / "models_info.json")
-    file_ids = bop_file_ids(d, info)
-    missing = [
-        f"{i} ({n})"
-        for i, n in enumerate(YCB_OBJECTS, start=1)
-        if file_ids[i] is None or not (d / f"obj_{file_ids[i]:06d}.ply").is_file()
-    ]
+    ids = bop_object_ids(d)
+    missing = [f"{i} ({_bop_name(info[str(i)], i)})" for i in ids if not (d / f"obj_{i:06d}.ply").is_file()]
     if missing:
-        raise ValueError(f"BOP models folder {d} lacks obj_id {', '.join(missing)}")
-    return [_load_bop(d, i, file_ids[i], info) for i in range(1, len(YCB_OBJECTS) + 1)]
+        raise ValueError(f"BOP models folder {d} lacks the mesh of obj_id {', '.join(missing)}")
+    return [_load_bop(d, i, info) for i in ids]

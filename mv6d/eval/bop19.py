@@ -38,14 +38,7 @@ import numpy as np
 
 from mv6d.data.format import load_scene, scene_dir
 
-# bop_file_ids: the model loader's rule for which models_info entry is which object.
-from mv6d.data.models import (
-    DEFAULT_MODELS_DIR,
-    YCB_OBJECTS,
-    ObjectModel,
-    bop_file_ids,
-    models_dir_layout,
-)
+from mv6d.data.models import DEFAULT_MODELS_DIR, YCB_OBJECTS, ObjectModel, bop_object_ids, models_dir_layout
 from mv6d.eval.bop_csv import bop_estimates_of_run, write_bop_csv
 from mv6d.eval.document import EvalDocument, EvalRun, ObjectRecord
 from mv6d.geometry.camera import Intrinsics
@@ -135,19 +128,18 @@ def symmetries_of_models_dir(models_dir: Path | None) -> dict[int, np.ndarray]:
     The fields ``symmetries_discrete`` / ``symmetries_continuous`` of each entry are expanded by
     :func:`mv6d.metrics.bop19.symmetry_transforms`; an object without them (every object of the
     project's ``assets/models``, and every one of a YCB google_16k tree, which has no such
-    file) has the identity alone. Entries are matched to obj_ids as the model loader does.
+    file) has the identity alone.
     """
     d = Path(models_dir) if models_dir is not None else DEFAULT_MODELS_DIR
-    out = {i: np.eye(4)[None] for i in range(1, len(YCB_OBJECTS) + 1)}
     if models_dir_layout(d) != "bop":
-        return out
+        return {i: np.eye(4)[None] for i in range(1, len(YCB_OBJECTS) + 1)}
     info = json.loads((d / "models_info.json").read_text())
-    for obj_id, file_id in bop_file_ids(d, info).items():
-        if file_id is not None:
-            try:
-                out[obj_id] = symmetry_transforms(info[str(file_id)])
-            except ValueError as exc:
-                raise ValueError(f"{d / 'models_info.json'}, object {file_id}: {exc}") from None
+    out = {}
+    for obj_id in bop_object_ids(d):
+        try:
+            out[obj_id] = symmetry_transforms(info[str(obj_id)])
+        except ValueError as exc:
+            raise ValueError(f"{d / 'models_info.json'}, object {obj_id}: {exc}") from None
     return out
 
 

@@ -3,7 +3,7 @@
 The JSON keeps its schema and key names (files written by earlier versions load)::
 
     {"checkpoint", "data", "split", "cameras", "camera_noise_m", "scene_ids", "points_per_view",
-     "inference", "fusion", "camera_estimation", "object_rule",
+     "inference", "fusion", "camera_estimation", "object_rule", "symmetric_rule",
      "runs": [{"method", "views", "notes", "report": AccuracyReport.to_dict() | null,
                "objects": [{"scene_id", "view_list", "obj_id", "name", "found",
                             "add_m", "adds_m", "add_or_adds_m", "T_ref_obj_est", "T_ref_obj_gt",
@@ -17,7 +17,9 @@ The JSON keeps its schema and key names (files written by earlier versions load)
 - ``report`` is null only for a run without any object; it is computed from the objects.
 - ``scene_extra`` holds, per evaluated scene, a method's own diagnostics (``cosypose-unknown``:
   ``"camera_poses"``); empty for the other methods.
-- The settings (``camera_noise_m`` ... ``object_rule``) are null in documents of versions that did
+- ``symmetric_rule`` names which objects ADD(-S) scored with ADD-S (``bop``, ``posecnn`` or
+  ``ids 13,16``; ``mv6d.data.objects``).
+- The settings (``camera_noise_m`` ... ``symmetric_rule``) are null in documents of versions that did
   not record them; other top-level keys (e.g. the workbench cache's ``cache_key``) are kept as
   they are in :attr:`EvalDocument.extra`.
 
@@ -413,7 +415,9 @@ class EvalRun:
         }
 
 
-_SETTINGS = ("camera_noise_m", "points_per_view", "inference", "fusion", "camera_estimation", "object_rule")
+_SETTINGS = (
+    "camera_noise_m", "points_per_view", "inference", "fusion", "camera_estimation", "object_rule", "symmetric_rule",
+)  # fmt: skip
 _TOP_KEYS = ("checkpoint", "data", "split", "cameras", "scene_ids", "runs")
 
 
@@ -437,6 +441,8 @@ class EvalDocument:
     fusion: Mapping[str, Any] | None = None
     camera_estimation: Mapping[str, Any] | None = None
     object_rule: str | None = None
+    symmetric_rule: str | None = None
+    """Which objects ADD(-S) scored with ADD-S (``mv6d.data.objects.symmetry_rule_name``)."""
     extra: Mapping[str, Any] = field(default_factory=dict)
     """Other top-level keys, kept as they are (e.g. the workbench cache's ``cache_key``)."""
 
@@ -515,6 +521,9 @@ class EvalDocument:
             rule = d.get("object_rule")
             if rule is not None:
                 _str(rule, "'object_rule'")
+            symmetric_rule = d.get("symmetric_rule")
+            if symmetric_rule is not None:
+                _str(symmetric_rule, "'symmetric_rule'")
         except ValueError as exc:
             raise _at("eval JSON", exc) from None
         runs = tuple(EvalRun.from_dict(r, f"runs[{i}]") for i, r in enumerate(_list(d["runs"], "eval JSON: 'runs'")))
@@ -522,7 +531,8 @@ class EvalDocument:
         try:
             return cls(
                 **head, scene_ids=tuple(int(s) for s in ids), runs=runs, camera_noise_m=noise,
-                points_per_view=None if ppv is None else int(ppv), **settings, object_rule=rule, extra=extra,
+                points_per_view=None if ppv is None else int(ppv), **settings, object_rule=rule,
+                symmetric_rule=symmetric_rule, extra=extra,
             )  # fmt: skip
         except ValueError as exc:
             raise _at("eval JSON", exc) from None
@@ -541,6 +551,7 @@ class EvalDocument:
             "fusion": None if self.fusion is None else _plain(dict(self.fusion)),
             "camera_estimation": None if self.camera_estimation is None else _plain(dict(self.camera_estimation)),
             "object_rule": self.object_rule,
+            "symmetric_rule": self.symmetric_rule,
             "runs": [r.to_dict() for r in self.runs],
             **_plain(dict(self.extra)),
         }

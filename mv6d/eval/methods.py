@@ -42,7 +42,7 @@ import torch
 
 from mv6d.data.camera_noise import given_camera_poses
 from mv6d.data.format import SceneRecord
-from mv6d.data.objects import ModelInfo, label_of_obj_id
+from mv6d.data.objects import ModelInfo
 from mv6d.eval.cosypose import (
     CameraPoseConfig,
     Candidate,
@@ -177,7 +177,8 @@ def given_relative_poses(scene: SceneRecord, view_list: Sequence[int], settings:
 def _score(trace: Trace, obj_id: int) -> float:
     """Mean probability of the object's class over the points that voted for it."""
     mask = trace.objects[obj_id].refined_mask
-    return float(trace.class_probs[mask, label_of_obj_id(obj_id)].mean()) if mask.any() else 0.0
+    label = list(trace.objects).index(obj_id) + 1  # the trace lists the network's classes in order
+    return float(trace.class_probs[mask, label].mean()) if mask.any() else 0.0
 
 
 def _single_view(inp: MethodInput, camera: int) -> _ViewRun:

@@ -132,6 +132,31 @@ def _missed(scene_id: int, obj_id: int, T_gt: np.ndarray, info: ModelInfo) -> Ob
     return ObjectResult(int(scene_id), int(obj_id), info.names[obj_id], MISSED, T_gt, None)
 
 
+def check_objects_known(root: Path, scene_ids: Sequence[int], classes: Sequence[int], models: set[int]) -> None:
+    """Refuse, in one message, scenes with objects the network or the models do not know.
+
+    Raises:
+        ValueError: naming the unknown obj_ids and a scene of each (the scenes' scene_gt.json).
+    """
+    unknown: dict[int, int] = {}
+    for scene_id in scene_ids:
+        try:
+            gt = load_scene_gt(scene_dir(root, scene_id))
+        except (OSError, ValueError):
+            continue  # an unreadable scene is reported as such by the evaluation
+        for entries in gt.values():
+            for entry in entries:
+                obj_id = int(entry.get("obj_id", 0))
+                if obj_id not in classes or obj_id not in models:
+                    unknown.setdefault(obj_id, scene_id)
+    if unknown:
+        listed = ", ".join(f"{o} (scene {s})" for o, s in sorted(unknown.items()))
+        raise ValueError(
+            f"{root} holds objects the checkpoint or the models do not know: obj_id {listed}; "
+            f"the checkpoint's classes are {tuple(classes)}, the models' obj_ids {tuple(sorted(models))}"
+        )
+
+
 def evaluate_scenes(
     model: torch.nn.Module,
     root: Path,
@@ -145,6 +170,7 @@ def evaluate_scenes(
     split: str = "test",
     notes: Mapping[str, str] | None = None,
     progress: bool = True,
+    symmetric_rule: str | None = "bop",
 ) -> EvalDocument:
     """Run every method at every view count on every scene; return the eval document.
 
@@ -161,6 +187,8 @@ def evaluate_scenes(
         split: recorded in the document.
         notes: extra text per method, appended to the method's own notes.
         progress: show a tqdm bar over the scenes.
+        symmetric_rule: the name of the rule ``info.symmetric`` was chosen by, recorded in the
+            document (``mv6d.data.objects.symmetry_rule_name``).
 
     Returns:
         The document, one run per (method, view count) in the given order.
@@ -261,5 +289,6 @@ def evaluate_scenes(
         fusion=asdict(settings.fusion),
         camera_estimation=asdict(settings.camera_estimation),
         object_rule=f"{OBJECT_RULE}; view list = cameras 0..views-1",
+        symmetric_rule=symmetric_rule,
         runs=tuple(out_runs),
     )

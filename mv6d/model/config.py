@@ -122,6 +122,10 @@ class ModelConfig:
 
     num_classes: int = 12
     """Segmentation classes, background (label 0) included: background + 11 objects."""
+    class_obj_ids: tuple[int, ...] | None = None
+    """The obj_id of each object class, ascending (label ``c`` is ``class_obj_ids[c - 1]``;
+    ``num_classes - 1`` of them); None: obj_id ``c`` for label ``c`` (the MV-YCB ids 1..11). A
+    list equal to that default is stored as None, so both spellings are one config."""
     num_keypoints: int = 8
     """Keypoints per object predicted as offsets (the centre has its own head)."""
     points_per_view: int = 12288
@@ -220,6 +224,17 @@ class ModelConfig:
             raise ValueError(
                 f"ModelConfig.num_classes must be >= 2 (background + objects), got {self.num_classes}"
             )
+        ids = self.class_obj_ids
+        if ids is not None:
+            if not (
+                isinstance(ids, tuple) and all(_positive_int(i) for i in ids) and list(ids) == sorted(set(ids))
+            ) or len(ids) != self.num_classes - 1:
+                raise ValueError(
+                    f"ModelConfig.class_obj_ids must be None or {self.num_classes - 1} ascending obj_ids >= 1 "
+                    f"(num_classes - 1), got {ids!r}"
+                )
+            if ids == tuple(range(1, self.num_classes)):
+                object.__setattr__(self, "class_obj_ids", None)
         if not (isinstance(self.image_scale, (int, float)) and 0 < self.image_scale <= 1):
             raise ValueError(f"ModelConfig.image_scale must be in (0, 1], got {self.image_scale!r}")
         if self.sampling not in ("fps", "random"):
@@ -277,6 +292,11 @@ class ModelConfig:
             + 2 * self.fusion_point_width
             + self.fusion_global_widths[-1]
         )
+
+    @property
+    def classes(self) -> tuple[int, ...]:
+        """The obj_id of each object class (label ``c`` is ``classes[c - 1]``)."""
+        return self.class_obj_ids if self.class_obj_ids is not None else tuple(range(1, self.num_classes))
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (JSON-able); :func:`model_config_from_dict` inverts it."""

@@ -20,7 +20,7 @@ this network; the fit is unchanged (least squares over 8 keypoints + centre).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -222,6 +222,7 @@ def object_net_keypoints(
     model_keypoints: Mapping[int, np.ndarray] | None = None,
     refine_steps: int = 0,
     should_stop: Callable[[], bool] | None = None,
+    classes: Sequence[int] = CLASS_OBJ_IDS,
 ) -> dict[int, torch.Tensor]:
     """``obj_id -> (9, 3)`` keypoints (8, then the centre) the object network regresses from each
     object's refined points, in the frame of ``points``; all objects and draws in one batch.
@@ -232,7 +233,8 @@ def object_net_keypoints(
     are fewer, all of them cycled (the max pool is unchanged by repeated points). The keypoints of an object's ``draws`` crops are averaged. A ``refiner`` then
     refines them ``refine_steps`` times on the same crops, recentred on the current centre.
     ``should_stop`` (None: never) is asked before every pass and refiner step: True raises
-    :class:`RunCancelled`.
+    :class:`RunCancelled`. ``classes`` is the network's class list: the one-hot of obj_id ``o`` is
+    its position there.
     """
     if not obj_ids:
         return {}
@@ -252,7 +254,7 @@ def object_net_keypoints(
             pick = pick.to(r.device)
             crop_pts.append(points[r[pick]])
             feats.append(features[r[pick]])
-            cls.append(CLASS_OBJ_IDS.index(o))
+            cls.append(tuple(classes).index(o))
     pts_t, feats_t = torch.stack(crop_pts), torch.stack(feats)  # (O * draws, P, 3|6)
     centre_t = torch.stack([torch.as_tensor(centres[o], dtype=points.dtype, device=points.device) for o in obj_ids])
     param = next(net.parameters())

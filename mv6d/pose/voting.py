@@ -4,7 +4,7 @@ The pipeline of PVN3D / MV6D on the fused point cloud of one scene, in the refer
 (the first view of the view list), one instance per class:
 
 1. Segmentation: softmax of the logits; each point takes its most likely class (0 = background,
-   class ``c`` = obj_id ``CLASS_OBJ_IDS[c - 1]``).
+   class ``c`` = obj_id ``class_obj_ids[c - 1]``, the network's class list).
 2. Centre voting: the centre votes ``point + centre_offset`` of every segmented class are
    clustered by Gaussian mean shift, all classes in one batched call; the densest mode is the
    object centre. The segmentation is then refined: a class keeps only its points whose centre
@@ -28,14 +28,15 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
 from mv6d.data.models import NUM_KEYPOINTS
-from mv6d.data.objects import CLASS_OBJ_IDS, NUM_CLASSES, keypoints_by_obj_id
+from mv6d.data.objects import class_obj_ids as check_class_list
+from mv6d.data.objects import keypoints_by_obj_id
 from mv6d.geometry.se3 import compose, make_transform, validate_transform
 from mv6d.model.object_keypoints import ObjectKeypointNet, RunCancelled, check_stop, object_net_keypoints
 from mv6d.pose.fit import fit_rigid_transform
@@ -162,13 +163,13 @@ class Trace:
     view_index: np.ndarray
     """``(N,)`` int64 index of the view that saw each point (into the view list)."""
     class_probs: np.ndarray
-    """``(N, C)`` float32 softmax of the segmentation logits, ``C = NUM_CLASSES``."""
+    """``(N, C)`` float32 softmax of the segmentation logits, ``C`` = classes + 1."""
     labels: np.ndarray
     """``(N,)`` int64 argmax class of each point (0 = background)."""
     refined_labels: np.ndarray
     """``(N,)`` int64: ``labels`` where the point is in its class's ``refined_mask``, else 0."""
     objects: dict[int, ObjectTrace]
-    """By obj_id, one entry for every class of ``CLASS_OBJ_IDS`` (missing ones ``found=False``)."""
+    """By obj_id, one entry for every class of the network (missing ones ``found=False``)."""
     T_world_ref: np.ndarray | None
     """``(4, 4)`` pose of the reference frame in the world, when given."""
     timings_ms: dict[str, float] = field(default_factory=dict)
@@ -288,6 +289,7 @@ def poses_from_predictions(
     point_features: torch.Tensor | None = None,
     object_refiner: ObjectKeypointNet | None = None,
     should_stop: Callable[[], bool] | None = None,
+    class_obj_ids: Sequence[int] | None = None,
 ) -> Trace:
     """Segment, vote, cluster and fit the pose of every class from point-wise predictions.
 
@@ -296,8 +298,8 @@ def poses_from_predictions(
 
     Args:
         points: ``(N, 3)`` points in the reference frame, metres.
-        seg_logits: ``(N, C)`` segmentation logits, ``C = NUM_CLASSES``; class 0 is background,
-            class ``c`` is obj_id ``CLASS_OBJ_IDS[c - 1]``.
+        seg_logits: ``(N, C)`` segmentation logits; class 0 is background, class ``c`` is obj_id
+            ``class_obj_ids[c - 1]``.
         centre_offsets: ``(N, 3)`` predicted ``centre - point``, metres.
         keypoint_offsets: ``(N, 8, 3)`` predicted ``keypoint_j - point``, metres.
         model_keypoints: ``obj_id -> (9, 3)`` model keypoints in the object frame, metres, centre
@@ -321,6 +323,9 @@ def poses_from_predictions(
         should_stop: called between the stages (and refiner steps); True abandons the run with
             :class:`RunCancelled` (e.g. a newer request or a time budget). None: never; it
             changes no result.
+        class_obj_ids: the network's classes, ``C - 1`` ascending obj_ids
+            (``ModelConfig.class_obj_ids``); None: class ``c`` is obj_id ``c`` (the MV-YCB list
+            1..11 for ``C = 12``).
 
     Returns:
         The :class:`Trace`; its ``timings_ms`` has every key of ``TIMING_KEYS`` but ``"network"``.
@@ -329,7 +334,11 @@ def poses_from_predictions(
         raise ValueError(f"cfg must be an InferenceConfig, got {type(cfg).__name__}")
     pts = _as_tensor(points, "points", (None, 3))
     n = pts.shape[0]
-    logits = _as_tensor(seg_logits, "seg_logits", (n, NUM_CLASSES))
+    logits = _as_tensor(seg_logits, "seg_logits", (n, None))
+    num_classes = logits.shape[1]
+    classes = tuple(range(1, num_classes)) if class_obj_ids is None else check_class_list(class_obj_ids)
+    if len(classes) != num_classes - 1:
+        raise ValueError(f"seg_logits has {num_classes} classes, so class_obj_ids must list {num_classes - 1}, got {classes}")
     c_off = _as_tensor(centre_offsets, "centre_offsets", (n, 3))
     k_off = _as_tensor(keypoint_offsets, "keypoint_offsets", (n, NUM_KEYPOINTS, 3))
     device = pts.device
@@ -378,7 +387,7 @@ def poses_from_predictions(
     voted: list[int] = []  # obj_ids clustered, in class order
     masks: dict[int, np.ndarray] = {}
     indices: dict[int, torch.Tensor] = {}
-    for c, obj_id in enumerate(CLASS_OBJ_IDS, start=1):
+    for c, obj_id in enumerate(classes, start=1):
         mask = masks[obj_id] = labels_np == c
         idx = indices[obj_id] = torch.from_numpy(np.flatnonzero(mask)).to(device)
         if not mask.any() or obj_id not in keypoints_obj:
@@ -427,6 +436,7 @@ def poses_from_predictions(
         regressed = object_net_keypoints(
             object_net, pts_v, feats.to(dtype), refined_idx, centres, clustered, cfg.object_net_passes,
             cfg.object_net_draws, object_refiner, keypoints_obj, cfg.object_refine_steps, should_stop,
+            classes=classes,
         )
         refined_kp_votes = {}
         for obj_id in voted:
@@ -474,7 +484,7 @@ def poses_from_predictions(
             T_world_obj=T_world_obj,
         )
     refined_labels = np.zeros(n, dtype=np.int64)
-    for c, obj_id in enumerate(CLASS_OBJ_IDS, start=1):
+    for c, obj_id in enumerate(classes, start=1):
         refined_labels[objects[obj_id].refined_mask] = c
     trace = Trace(
         points=pts.cpu().numpy().copy(),  # never a view of the caller's array
@@ -482,7 +492,7 @@ def poses_from_predictions(
         class_probs=probs.cpu().numpy(),
         labels=labels_np,
         refined_labels=refined_labels,
-        objects={o: objects[o] for o in CLASS_OBJ_IDS},
+        objects={o: objects[o] for o in classes},
         T_world_ref=T_wr,
         timings_ms=timings,
     )

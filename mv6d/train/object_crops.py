@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from mv6d.data.dataset import MultiViewSample
-from mv6d.data.objects import label_of_obj_id
+from mv6d.data.objects import CLASS_OBJ_IDS, label_of_obj_id
 from mv6d.model.object_keypoints import crop_object
 
 __all__ = ["CropJitter", "ObjectCropSet", "crops_of_sample", "draw_crop"]
@@ -134,9 +134,11 @@ class ObjectCropSet:
 
 
 def crops_of_sample(
-    sample: MultiViewSample, radius_m: Mapping[int, float], min_points: int = 10
+    sample: MultiViewSample, radius_m: Mapping[int, float], min_points: int = 10,
+    classes: Sequence[int] = CLASS_OBJ_IDS,
 ) -> ObjectCropSet:
-    """The ground-truth crops of one sample's objects with at least ``min_points`` points."""
+    """The ground-truth crops of one sample's objects with at least ``min_points`` points; the
+    class of a crop is its object's position in ``classes`` (the network's class list)."""
     points = sample.points.numpy()
     features = np.concatenate([sample.rgb_points.numpy(), sample.normals.numpy()], axis=1)
     instance = sample.instance.numpy()
@@ -153,7 +155,7 @@ def crops_of_sample(
         )
         r = float(radius_m[int(obj_id)])
         near = ~mine & (np.linalg.norm(points - T[k, :3, 3], axis=1) <= r)
-        parts["cls"].append(np.int64(label_of_obj_id(obj_id) - 1))
+        parts["cls"].append(np.int64(label_of_obj_id(obj_id, classes) - 1))
         parts["kp"].append(kp.astype(np.float32))
         parts["r"].append(np.float32(r))
         parts["p"].append(points[mine])

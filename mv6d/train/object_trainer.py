@@ -84,12 +84,15 @@ class ObjectTrainConfig:
             )
 
 
-def crop_rotations(crops: ObjectCropSet, model_keypoints: Mapping[int, np.ndarray]) -> np.ndarray:
+def crop_rotations(
+    crops: ObjectCropSet, model_keypoints: Mapping[int, np.ndarray], classes: Sequence[int] = CLASS_OBJ_IDS
+) -> np.ndarray:
     """``(M, 3, 3)`` true rotation of every crop: the fit of its class's model keypoints to its
-    ground-truth keypoints (exact, as those are the transformed model keypoints)."""
+    ground-truth keypoints (exact, as those are the transformed model keypoints); class ``c`` is
+    obj_id ``classes[c]`` (the network's class list)."""
     return np.stack(
         [
-            fit_rigid_transform(model_keypoints[CLASS_OBJ_IDS[int(c)]], kp.astype(np.float64))[0]
+            fit_rigid_transform(model_keypoints[classes[int(c)]], kp.astype(np.float64))[0]
             for c, kp in zip(crops.class_index, crops.keypoints)
         ]
     ).reshape(-1, 3, 3)
@@ -116,13 +119,16 @@ def crop_view_lists(num_cameras: int) -> list[tuple[int, ...]]:
 
 
 def crop_dataset(
-    data: Path, split: str, scene_ids: Sequence[int], models: Sequence[ObjectModel], points_per_view: int, seed: int
+    data: Path, split: str, scene_ids: Sequence[int], models: Sequence[ObjectModel], points_per_view: int, seed: int,
+    classes: Sequence[int] = CLASS_OBJ_IDS,
 ) -> MultiViewDataset:
     """The samples whose ground-truth crops train (``split="train"``, RGB augmented) or test the
-    object network: :func:`crop_view_lists` of every scene, ``points_per_view`` as the network's."""
+    object network: :func:`crop_view_lists` of every scene, ``points_per_view`` and ``classes``
+    as the network's."""
     num_cameras = len(load_scene_camera(scene_dir(data, scene_ids[0])))
     loader = LoaderConfig(
-        points_per_view=points_per_view, augment=AugmentConfig() if split == "train" else None, seed=seed
+        points_per_view=points_per_view, augment=AugmentConfig() if split == "train" else None, seed=seed,
+        class_obj_ids=tuple(classes),
     )
     return MultiViewDataset(data, split, models, crop_view_lists(num_cameras), loader, scene_ids=scene_ids)
 
@@ -131,12 +137,13 @@ def build_crop_set(
     dataset: MultiViewDataset, radius_m: Mapping[int, float], progress: bool = True, workers: int = 0
 ) -> ObjectCropSet:
     """The ground-truth crops of every item of ``dataset`` (its current epoch's draws), in item
-    order. ``workers > 0`` cuts them in that many loader processes; every item's draws come from
-    its own seeds, so the crops are the same as with ``workers = 0`` (the main process)."""
+    order, with the classes of the dataset's ``LoaderConfig``. ``workers > 0`` cuts them in that
+    many loader processes; every item's draws come from its own seeds, so the crops are the same
+    as with ``workers = 0`` (the main process)."""
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
         raise ValueError(f"workers must be an int >= 0, got {workers!r}")
     # batch_size=None hands each item to collate_fn alone: the worker builds and cuts it.
-    cut = functools.partial(crops_of_sample, radius_m=dict(radius_m))
+    cut = functools.partial(crops_of_sample, radius_m=dict(radius_m), classes=dataset.cfg.class_obj_ids)
     loader = torch.utils.data.DataLoader(dataset, batch_size=None, num_workers=workers, collate_fn=cut)
     parts = list(tqdm(loader, total=len(dataset), desc="crops", unit="sample", disable=not progress))
     return ObjectCropSet.concatenate(parts)
@@ -152,6 +159,7 @@ def evaluate_object_net(
     batch_size: int = 128,
     refiner: ObjectKeypointNet | None = None,
     refine_steps: int = 2,
+    classes: Sequence[int] = CLASS_OBJ_IDS,
 ) -> dict[str, float]:
     """Keypoint L1 and the fitted poses' errors on ``crops`` (drawn once with ``jitter`` and
     ``seed``), after ``net`` and, where given, ``refine_steps`` steps of ``refiner``.
@@ -168,13 +176,13 @@ def evaluate_object_net(
     P = net.cfg.num_points
     l1, rot, coarse_rot, centre = [], [], [], []
 
-    R_true = crop_rotations(crops, model_keypoints)
+    R_true = crop_rotations(crops, model_keypoints, classes)
 
     def rotation_errors(kp: np.ndarray, ids: list[int]) -> list[float]:
         out = []
         for b, m in enumerate(ids):
             try:
-                R_est, _ = fit_rigid_transform(model_keypoints[CLASS_OBJ_IDS[int(crops.class_index[m])]], kp[b])
+                R_est, _ = fit_rigid_transform(model_keypoints[classes[int(crops.class_index[m])]], kp[b])
             except ValueError:  # collapsed keypoints: as wrong as a rotation gets
                 out.append(180.0)
             else:
@@ -189,7 +197,7 @@ def evaluate_object_net(
         if refiner is not None:
             coarse_rot += rotation_errors(kp.double().numpy(), ids)
             model_kp = torch.stack(
-                [torch.tensor(np.array(model_keypoints[CLASS_OBJ_IDS[int(crops.class_index[m])]]), dtype=xyz.dtype) for m in ids]
+                [torch.tensor(np.array(model_keypoints[classes[int(crops.class_index[m])]]), dtype=xyz.dtype) for m in ids]
             )
             for _ in range(refine_steps):
                 kp = refine_keypoints(refiner, xyz, feats, cls, kp, model_kp)

@@ -35,7 +35,7 @@ import math
 import random
 import time
 import warnings
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -46,14 +46,14 @@ from torch.utils.data import DataLoader
 
 from mv6d.data import format as fmt
 from mv6d.data.augment import AugmentConfig
-from mv6d.data.dataset import LoaderConfig, MultiViewDataset, collate_multiview
+from mv6d.data.dataset import ConcatMultiViewDataset, LoaderConfig, MultiViewDataset, collate_multiview
 from mv6d.data.models import load_object_models
-from mv6d.data.objects import ModelInfo, model_info
+from mv6d.data.objects import ModelInfo, class_obj_ids, model_info
 from mv6d.data.views import ViewCountBatchSampler, training_view_lists
 from mv6d.pose.voting import InferenceConfig
 from mv6d.io import write_json_atomic, write_text_atomic
 from mv6d.metrics import AccuracyReport, ObjectResult, summarize
-from mv6d.model.config import ADD_ON_FIELDS, MODEL_PRESETS, model_config, model_config_from_dict
+from mv6d.model.config import ADD_ON_FIELDS, MODEL_PRESETS, ModelConfig, model_config, model_config_from_dict
 from mv6d.model.network import MV6DNet
 from mv6d.pipeline import RunSettings, run_scene
 from mv6d.train import distributed as dist_utils
@@ -102,6 +102,10 @@ class TrainConfig:
 
     data: Path = Path("data/mv-ycb-fixcam")
     """Dataset root (``split.json``, ``dataset_info.json``, ``train/``, ``test/``)."""
+    extra_data: tuple[Path, ...] = ()
+    """More dataset roots whose training scenes join ``data``'s (e.g. the same rig rendered with
+    the other texture set, so that the network learns the objects rather than one look); each
+    needs ``data``'s number of cameras. The periodic evaluation reads ``data`` only."""
     out: Path = Path("runs/fixcam")
     """Run folder for ``config.json``, ``latest.pt`` and ``metrics.jsonl``."""
     model: str = "cpu"
@@ -218,7 +222,7 @@ class TrainConfig:
 
 # ``amp`` goes with ``device`` (fp16 is CUDA-only): precision changes the arithmetic, not the state.
 RESUME_MAY_CHANGE: tuple[str, ...] = (
-    "data", "out", "models_dir", "steps", "eval_every", "eval_scenes", "eval_split", "checkpoint_every", "log_every",
+    "data", "extra_data", "out", "models_dir", "steps", "eval_every", "eval_scenes", "eval_split", "checkpoint_every", "log_every",
     "num_workers", "device", "amp", "progress", "inference", "init_from",
 )  # fmt: skip
 """TrainConfig fields a resumed run may change; any other difference is refused (it would not
@@ -274,6 +278,15 @@ def resolve_config(cfg: TrainConfig) -> TrainConfig:
         raise ValueError(f"data folder {data} does not exist")
     if not (data / "split.json").is_file():
         raise ValueError(f"data folder {data} has no split.json: is it an MV-YCB dataset root?")
+    cameras = dataset_num_cameras(data)
+    for extra in cfg.extra_data:
+        if not (Path(extra) / "split.json").is_file():
+            raise ValueError(f"extra data folder {extra} has no split.json: is it an MV-YCB dataset root?")
+        if dataset_num_cameras(Path(extra)) != cameras:
+            raise ValueError(
+                f"extra data folder {extra} has {dataset_num_cameras(Path(extra))} cameras per scene, "
+                f"{data} has {cameras}: the datasets must share one rig"
+            )
     models_dir = cfg.models_dir
     if models_dir is None and (data / "models" / "models_info.json").is_file():
         models_dir = data / "models"
@@ -283,7 +296,14 @@ def resolve_config(cfg: TrainConfig) -> TrainConfig:
         points_per_view=cfg.points_per_view or model_config(cfg.model).points_per_view,
         cycle_steps=cfg.cycle_steps if cfg.cycle_steps is not None else max(2, cfg.steps // 3),
         models_dir=None if models_dir is None else Path(models_dir),
+        extra_data=tuple(Path(p) for p in cfg.extra_data),
     )
+
+
+def network_config_for(preset: str, obj_ids: Sequence[int]) -> ModelConfig:
+    """The network of ``preset`` with one class per object of the set (obj_ids ascending)."""
+    classes = class_obj_ids(obj_ids)
+    return dataclasses.replace(model_config(preset), num_classes=len(classes) + 1, class_obj_ids=classes)
 
 
 # -- evaluation ---------------------------------------------------------------------------------
@@ -405,7 +425,7 @@ def _epoch_batches(sampler: ViewCountBatchSampler, epoch: int, position: int) ->
 
 
 def _batches(
-    dataset: MultiViewDataset, sampler: ViewCountBatchSampler, start_step: int, cfg: TrainConfig
+    dataset: ConcatMultiViewDataset, sampler: ViewCountBatchSampler, start_step: int, cfg: TrainConfig
 ) -> Iterator[Any]:
     """Batches from step ``start_step`` on, epoch after epoch, forever."""
     steps_per_epoch = len(sampler)
@@ -489,7 +509,10 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
     if ckpt is not None and cfg.cycle_steps is None and ckpt["train_config"]:
         cfg = dataclasses.replace(cfg, cycle_steps=ckpt["train_config"]["cycle_steps"])
     cfg = resolve_config(cfg)
-    model_cfg = model_config(cfg.model)
+    models = load_object_models(cfg.models_dir)
+    info = model_info(models)
+    # The class head is sized from the object set: its obj_ids, ascending, are the classes.
+    model_cfg = network_config_for(cfg.model, [m.obj_id for m in models])
     with_image_seg = cfg.loss.image_seg_weight > 0
     if with_image_seg:
         model_cfg = dataclasses.replace(model_cfg, image_seg_head=True)
@@ -503,16 +526,19 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
             )
 
     # data: training items, this rank's share of the batches, evaluation items
-    models = load_object_models(cfg.models_dir)
-    info = model_info(models)
     num_cameras = dataset_num_cameras(cfg.data)
     view_lists = training_view_lists(num_cameras, cfg.view_counts)
     loader_cfg = LoaderConfig(
-        points_per_view=cfg.points_per_view,
+        points_per_view=cfg.points_per_view, class_obj_ids=model_cfg.classes,
         augment=AugmentConfig() if cfg.augment else None, seed=cfg.seed,
         label_image_stride=LABEL_IMAGE_STRIDE if with_image_seg else 0,
     )  # fmt: skip
-    train_set = MultiViewDataset(cfg.data, "train", models, view_lists, loader_cfg, cameras=cfg.camera_poses)
+    # Each extra root draws with its own seed: its scene ids repeat the first root's.
+    train_set = ConcatMultiViewDataset([
+        MultiViewDataset(root, "train", models, view_lists, dataclasses.replace(loader_cfg, seed=cfg.seed + i),
+                         cameras=cfg.camera_poses)
+        for i, root in enumerate((cfg.data, *cfg.extra_data))
+    ])  # fmt: skip
     sampler = ViewCountBatchSampler(
         train_set.item_view_counts, base_batch_size=cfg.base_batch_size, seed=cfg.seed,
         num_replicas=dist.world_size, rank=dist.rank,
