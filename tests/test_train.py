@@ -63,12 +63,13 @@ def tiny_model_config() -> ModelConfig:
     )
 
 
-def write_models(folder: Path, shapes=TINY_SHAPES) -> None:
-    """A BOP models folder of all 11 obj_ids: the given shapes, small balls for the others."""
+def write_models(folder: Path, shapes=TINY_SHAPES, only_shapes: bool = False) -> None:
+    """A BOP models folder of all 11 obj_ids: the given shapes, small balls for the others
+    (``only_shapes``: the shapes alone, with their own obj_ids)."""
     folder.mkdir(parents=True, exist_ok=True)
     by_id = {s.obj_id: s for s in shapes}
     info, keypoints = {}, {}
-    for obj_id in range(1, 12):
+    for obj_id in sorted(by_id) if only_shapes else range(1, 12):
         shape = by_id.get(obj_id, Sphere(obj_id, 0.02))
         if isinstance(shape, Sphere):
             mesh = trimesh.creation.icosphere(subdivisions=2, radius=shape.radius_m)
@@ -85,11 +86,13 @@ def write_models(folder: Path, shapes=TINY_SHAPES) -> None:
 
 
 def write_tiny_dataset(
-    root: Path, scene_ids=(0, 1), rig: str = "fixcam", shapes=TINY_SHAPES, poses=POSES[1:4], cameras=None
+    root: Path, scene_ids=(0, 1), rig: str = "fixcam", shapes=TINY_SHAPES, poses=POSES[1:4], cameras=None,
+    only_shapes: bool = False,
 ) -> Path:
     """Scenes of ``shapes`` (each scene moves them a little), models, split and rig files.
 
     ``cameras``: ``(V, 4, 4)`` camera poses of every scene; None: ``ring_cameras(3)``.
+    ``only_shapes``: the models folder holds the shapes alone (else all 11 MV-YCB ids).
     """
     root.mkdir(parents=True, exist_ok=True)
     for sid in scene_ids:
@@ -100,7 +103,7 @@ def write_tiny_dataset(
         fmt.save_scene(fmt.scene_dir(root, sid), record)
     fmt.save_split_json(root)
     fmt.dump_json(root / "dataset_info.json", {"generator": "test", "rig": rig})
-    write_models(root / "models", shapes)
+    write_models(root / "models", shapes, only_shapes)
     return root
 
 
@@ -478,7 +481,8 @@ def test_evaluate_needs_one_view_list_per_scene_and_view_count(three_view_data):
 
 # -- overfitting --------------------------------------------------------------------------------
 
-OVERFIT_SHAPES = (Sphere(1, 0.05), Box(2, (0.04, 0.03, 0.025)), Sphere(5, 0.04))
+OVERFIT_SHAPES = (Sphere(13, 0.05), Box(16, (0.04, 0.03, 0.025)), Sphere(21, 0.04))
+"""Three objects with YCB-V ids outside the MV-YCB ones (bowl, wood block, foam brick there)."""
 OVERFIT_POSES = np.stack(
     [
         make_transform(np.eye(3), [0.0, 0.0, 0.05]),
@@ -488,14 +492,17 @@ OVERFIT_POSES = np.stack(
 )
 
 
-def test_overfits_two_scenes(tmp_path, tiny_presets, monkeypatch):
-    """A few hundred steps on two one-view scenes: the loss collapses and ADD < 1 cm on them.
+def test_overfits_two_scenes(tmp_path, tiny_presets, monkeypatch, capsys):
+    """A few hundred steps on two one-view scenes of a 3-object set with other BOP ids, given
+    only as a BOP models folder: the loss collapses and ADD < 1 cm on them; ``mv6d eval`` then
+    needs no flag but the data, and ``--symmetric`` picks which objects ADD(-S) scores with ADD-S.
 
     One camera per scene: with several, the keypoint offsets of a ball depend on which camera is
     the reference, which a tiny network learns far more slowly.
     """
     data = write_tiny_dataset(
-        tmp_path / "data", shapes=OVERFIT_SHAPES, poses=OVERFIT_POSES, cameras=ring_cameras(3, distance_m=0.4)[1:2]
+        tmp_path / "data", shapes=OVERFIT_SHAPES, poses=OVERFIT_POSES, cameras=ring_cameras(3, distance_m=0.4)[1:2],
+        only_shapes=True,
     )
     monkeypatch.setitem(MODEL_PRESETS, "tiny-512", dataclasses.replace(tiny_model_config(), points_per_view=512))
     steps = 400
@@ -509,15 +516,63 @@ def test_overfits_two_scenes(tmp_path, tiny_presets, monkeypatch):
     final = float(np.mean(totals[-10:]))
     assert final < 0.2 and final < 0.02 * totals[0], (totals[0], final)
 
-    model, _ = load_model(cfg.out / CHECKPOINT_NAME)
+    model, model_cfg = load_model(cfg.out / CHECKPOINT_NAME)
+    assert model_cfg.classes == (13, 16, 21) and model_cfg.num_classes == 4  # the class head fits the set
     models = load_object_models(data / "models")
-    scenes = MultiViewDataset(data, "train", models, [(0,)], LoaderConfig(points_per_view=512, seed=7))
+    loader = LoaderConfig(points_per_view=512, seed=7, class_obj_ids=model_cfg.classes)
+    scenes = MultiViewDataset(data, "train", models, [(0,)], loader)
     reports = evaluate(model, scenes, model_info(models), InferenceConfig())
     (report, results), = reports.values()
     assert len(results) == 6  # 2 scenes x 3 objects, each estimated
     add_mm = {(r.scene_id, r.obj_id): round(r.errors.add_m * 1e3, 1) for r in results}
     assert max(add_mm.values()) < 10.0, add_mm
     assert report.all.add_or_adds_below_pct == 100.0
+
+    # mv6d eval: the checkpoint and the data are all it needs; the symmetry rule is recorded.
+    from mv6d.cli.eval import eval_checkpoint
+    from mv6d.eval.document import EvalDocument
+
+    docs = {}
+    for rule in ("bop", "posecnn", "16"):
+        out = tmp_path / f"eval_{rule}.json"
+        given = {} if rule == "bop" else {"symmetric": rule}  # bop: the default
+        assert eval_checkpoint(cfg.out / CHECKPOINT_NAME, data, split="train", views="1", json=out, progress=False, **given) == 0
+        docs[rule] = EvalDocument.load(out)
+    assert [docs[r].symmetric_rule for r in docs] == ["bop", "posecnn", "ids 16"]
+    for rule, symmetric in (("bop", set()), ("posecnn", {13, 16, 21}), ("16", {16})):  # unnamed: by YCB-V id
+        objects = docs[rule].runs[0].objects
+        assert len(objects) == 6
+        for o in objects:
+            assert o.add_or_adds_m == (o.adds_m if o.obj_id in symmetric else o.add_m), (rule, o.obj_id)
+    assert any(o.add_m != o.adds_m for o in docs["bop"].runs[0].objects)  # the rules do differ here
+    with pytest.raises(SystemExit, match="symmetric must be one of"):
+        eval_checkpoint(cfg.out / CHECKPOINT_NAME, data, split="train", views="1", symmetric="round", progress=False)
+    with pytest.raises(SystemExit, match=r"symmetric obj_ids \[4\] are not in the object set \[13, 16, 21\]"):
+        eval_checkpoint(cfg.out / CHECKPOINT_NAME, data, split="train", views="1", symmetric="4", progress=False)
+
+    # launch.py --export draws the scene with the dataset's own models and no other flag.
+    from workbench.launcher import main as launch
+
+    png = tmp_path / "overlay.png"
+    assert launch(["--data", str(data), "--scene", "0", "--checkpoint", str(cfg.out / CHECKPOINT_NAME),
+                   "--export", str(png)]) == 0  # fmt: skip
+    assert png.is_file() and "wrote" in capsys.readouterr().out
+    # Models whose keypoints differ from those the checkpoint was trained with are refused.
+    moved = tmp_path / "moved"
+    shutil.copytree(data, moved)
+    table = json.loads((moved / "models" / "keypoints.json").read_text())
+    table["16"][0][0] += 5.0  # mm
+    (moved / "models" / "keypoints.json").write_text(json.dumps(table))
+    with pytest.raises(SystemExit, match=r"trained with other keypoints for obj_id 16 \(obj_000016, by 5.00 mm\)"):
+        eval_checkpoint(cfg.out / CHECKPOINT_NAME, moved, split="train", views="1", progress=False)
+
+    # A dataset of objects the checkpoint does not know is refused in one message naming them.
+    other = write_tiny_dataset(tmp_path / "other", shapes=TINY_SHAPES, cameras=ring_cameras(3, distance_m=0.4)[1:2])
+    with pytest.raises(SystemExit, match=r"trained on objects the models lack: obj_id 13 \(obj_000013\), 16"):
+        eval_checkpoint(cfg.out / CHECKPOINT_NAME, other, split="train", views="1", progress=False)
+    write_models(other / "models", OVERFIT_SHAPES + TINY_SHAPES, only_shapes=True)
+    with pytest.raises(SystemExit, match=r"objects the checkpoint or the models do not know: obj_id 1 \(scene 0\), 2 \(scene 0\), 5 \(scene 0\); the checkpoint's classes are \(13, 16, 21\)"):
+        eval_checkpoint(cfg.out / CHECKPOINT_NAME, other, split="train", views="1", progress=False)
 
 
 def test_bf16_autocast_trains_on_the_cpu(three_view_data, tmp_path, tiny_presets):

@@ -208,6 +208,21 @@ def load_checkpoint_or_fail(path: Path):
         raise LaunchError(f"bad checkpoint: {first.split('. ')[0]}") from None
 
 
+def _models_for(checkpoint: Path, data: Path | None):  # -> list[ObjectModel]
+    """The object models of a dataset (``DATA/models``, else the project's), checked against the
+    object table the checkpoint was trained with; LaunchError with one line otherwise."""
+    from mv6d.data.models import dataset_models_dir, load_object_models
+    from mv6d.data.objects import check_object_table
+    from mv6d.train.checkpoint import stored_object_table
+
+    try:
+        models = load_object_models(dataset_models_dir(data) if data is not None else None)
+        check_object_table(stored_object_table(checkpoint), models, f"checkpoint {checkpoint}")
+    except ValueError as exc:
+        raise LaunchError(_one_line(exc)) from None
+    return models
+
+
 def _load(source: SceneSource, scene_id: int):  # -> SceneRecord
     """The scene; LaunchError (one line naming the file and field) when it is missing or corrupt."""
     try:
@@ -399,11 +414,10 @@ def _run(options: LaunchOptions) -> int:
         if options.scene is not None and options.scene < 0:
             raise LaunchError(f"--scene must be >= 0, got {options.scene}")
         model, _cfg = load_checkpoint_or_fail(options.checkpoint)
-        from mv6d.data.models import load_object_models
         from mv6d.data.objects import model_info
         from workbench.pipeline import ScenePipeline
 
-        models = load_object_models()
+        models = _models_for(options.checkpoint, None)
         pipeline = ScenePipeline(model, model_info(models), camera_poses=options.camera_poses)
         return _serve_watch(options, pipeline, models, views, noise)
     scene_id = 42 if options.scene is None else options.scene
@@ -415,13 +429,12 @@ def _run(options: LaunchOptions) -> int:
 
     import torch
 
-    from mv6d.data.models import load_object_models
     from mv6d.data.objects import model_info
     from workbench.pipeline import ScenePipeline
 
-    models = load_object_models()
+    models = _models_for(options.checkpoint, options.data)
     info = model_info(models)
-    _check_objects(scene, next(iter(sources.values())), info.keypoints)
+    _check_objects(scene, next(iter(sources.values())), set(info.keypoints) & set(_cfg.classes))
     pipeline = ScenePipeline(model, info, camera_poses=options.camera_poses)
     chosen = views or tuple(range(scene.num_views))
     if exporting:

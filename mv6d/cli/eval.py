@@ -108,8 +108,8 @@ def eval_checkpoint(
     from mv6d.eval.runner import evaluate_scenes, select_scene_ids
     from mv6d.pose.voting import InferenceConfig
     from mv6d.pipeline import RunSettings
-    from mv6d.train.checkpoint import load_checkpoint, load_model
-    from mv6d.data.objects import model_info, parse_symmetry_rule, symmetry_rule_name
+    from mv6d.train.checkpoint import load_checkpoint, load_model, stored_object_table
+    from mv6d.data.objects import check_object_table, model_info, parse_symmetry_rule, symmetry_rule_name
     from mv6d.eval.runner import check_objects_known
 
     if threads is not None:
@@ -132,9 +132,11 @@ def eval_checkpoint(
     trained = (stored.get("train_config") or {}).get("view_counts")
     step = stored.get("step")
     del stored
+    table = stored_object_table(checkpoint)
     models_dir = models if models is not None else dataset_models_dir(data)
     try:
         object_models = load_object_models(models_dir)
+        check_object_table(table, object_models, f"checkpoint {checkpoint}")
         info = model_info(object_models, symmetry_rule)
         check_objects_known(Path(data), ids, cfg.classes, {m.obj_id for m in object_models})
     except ValueError as exc:

@@ -33,7 +33,9 @@ __all__ = [
     "class_obj_ids",
     "keypoints_by_obj_id",
     "label_of_obj_id",
+    "check_object_table",
     "model_info",
+    "object_table",
     "parse_symmetry_rule",
     "symmetric_obj_ids",
     "symmetry_rule_name",
@@ -127,6 +129,51 @@ class ModelInfo:
     """``(M, 3)`` metric points for ADD / ADD-S."""
     names: dict[int, str]
     symmetric: dict[int, bool]
+
+
+def object_table(models: Sequence[ObjectModel]) -> dict[str, list]:
+    """The object table a checkpoint stores: per object (ascending obj_id) its name, diameter,
+    keypoints and BOP symmetry flag (plain lists, metres)."""
+    ordered = sorted(models, key=lambda m: m.obj_id)
+    return {
+        "obj_ids": [m.obj_id for m in ordered],
+        "names": [m.name for m in ordered],
+        "diameters_m": [float(m.diameter_m) for m in ordered],
+        "keypoints_m": [np.asarray(m.keypoints, dtype=np.float64).tolist() for m in ordered],
+        "symmetric": [bool(m.symmetric) for m in ordered],
+    }
+
+
+def check_object_table(table: Mapping | None, models: Sequence[ObjectModel], where: str, tol_m: float = 1e-6) -> None:
+    """Refuse object models whose keypoints differ from those a checkpoint was trained with.
+
+    Args:
+        table: the checkpoint's :func:`object_table`; None (a checkpoint from before tables were
+            stored: the 11 MV-YCB objects are implied) checks nothing.
+        models: the models the checkpoint is about to be used with.
+        where: the checkpoint, for the message.
+
+    Raises:
+        ValueError: naming the objects the models lack or whose keypoints moved (the network
+            votes for the trained keypoints, so other ones give wrong poses).
+    """
+    if table is None:
+        return
+    by_id = {m.obj_id: m for m in models}
+    ids = [int(i) for i in table["obj_ids"]]
+    missing = [f"{i} ({n})" for i, n in zip(ids, table["names"]) if i not in by_id]
+    if missing:
+        raise ValueError(f"{where} was trained on objects the models lack: obj_id {', '.join(missing)}")
+    moved = [
+        f"{i} ({n}, by {np.abs(np.asarray(kp) - by_id[i].keypoints).max() * 1000:.2f} mm)"
+        for i, n, kp in zip(ids, table["names"], table["keypoints_m"])
+        if np.abs(np.asarray(kp) - by_id[i].keypoints).max() > tol_m
+    ]
+    if moved:
+        raise ValueError(
+            f"{where} was trained with other keypoints for obj_id {', '.join(moved)}: use the models "
+            f"folder it was trained with (its keypoints.json)"
+        )
 
 
 def parse_symmetry_rule(text: str) -> SymmetryRule:

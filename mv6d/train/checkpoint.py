@@ -45,6 +45,7 @@ __all__ = [
     "attach_object_net",
     "config_differences",
     "load_model",
+    "stored_object_table",
 ]
 
 CHECKPOINT_FORMAT = "mv6d-checkpoint"
@@ -348,3 +349,11 @@ def load_model(
     except RuntimeError as exc:  # shape mismatches
         raise CheckpointError(f"checkpoint {path}: the weights do not fit the network: {exc}") from exc
     return model.to(map_location).eval(), cfg
+
+
+def stored_object_table(path: Path | str) -> dict[str, Any] | None:
+    """The object table a training run stored with its checkpoint
+    (``mv6d.data.objects.object_table``), or None for a checkpoint from before tables were
+    stored (the 11 MV-YCB objects are implied)."""
+    table = (load_checkpoint(path).get("extra") or {}).get("objects")
+    return dict(table) if isinstance(table, Mapping) else None

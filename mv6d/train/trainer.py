@@ -48,7 +48,7 @@ from mv6d.data import format as fmt
 from mv6d.data.augment import AugmentConfig
 from mv6d.data.dataset import ConcatMultiViewDataset, LoaderConfig, MultiViewDataset, collate_multiview
 from mv6d.data.models import load_object_models
-from mv6d.data.objects import ModelInfo, class_obj_ids, model_info
+from mv6d.data.objects import ModelInfo, class_obj_ids, model_info, object_table
 from mv6d.data.views import ViewCountBatchSampler, training_view_lists
 from mv6d.pose.voting import InferenceConfig
 from mv6d.io import write_json_atomic, write_text_atomic
@@ -619,7 +619,10 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
         # Every rank's random state, so that every rank resumes its own stream.
         states = dist_utils.all_gather_object(rng_state())
         if dist.is_main:
-            extra = {"rng": states, "world_size": dist.world_size, "steps_per_epoch": steps_per_epoch}
+            extra = {
+                "rng": states, "world_size": dist.world_size, "steps_per_epoch": steps_per_epoch,
+                "objects": object_table(models),  # what inference checks its models against
+            }  # fmt: skip
             if scaler.is_enabled():
                 extra["grad_scaler"] = scaler.state_dict()
             save_checkpoint(
