@@ -107,6 +107,31 @@ def write_tiny_dataset(
     return root
 
 
+def write_tiny_pbr(root: Path, arrangements=2, shapes=TINY_SHAPES, poses=POSES[1:4], camera=None) -> Path:
+    """A ``train_pbr`` chunk of ``arrangements`` arrangements of ``shapes`` (moved as in
+    :func:`write_tiny_dataset`), each seen by 25 cameras within 2 degrees of ``camera`` (a BOP
+    root: ``train_pbr/000000/`` and a models folder of the shapes alone)."""
+    from mv6d.data.bop_writer import write_pbr_chunk
+    from mv6d.data.layouts import PBR_VIEWS
+
+    camera = ring_cameras(3, distance_m=0.4)[1] if camera is None else camera
+    turns = np.radians(np.linspace(-2.0, 2.0, PBR_VIEWS))
+    target = np.array([0.0, 0.0, 0.03])
+    cameras = []
+    for a in turns:  # turned about the vertical through the target
+        turn = make_transform(rotvec_to_matrix([0.0, 0.0, a]), target - rotvec_to_matrix([0.0, 0.0, a]) @ target)
+        cameras.append(turn @ camera)
+    records = []
+    for sid in range(arrangements):
+        moved = np.array(poses, dtype=np.float64)
+        moved[:, 0, 3] += 0.01 * (sid % 3)
+        moved[:, 1, 3] -= 0.01 * (sid % 2)
+        records.append(make_record(sid, shapes=shapes, poses=moved, T_world_cam=np.stack(cameras)))
+    write_pbr_chunk(root / "train_pbr", 0, records)
+    write_models(root / "models", shapes, only_shapes=True)
+    return root
+
+
 # -- shared fixtures ----------------------------------------------------------------------------
 
 
@@ -493,22 +518,22 @@ OVERFIT_POSES = np.stack(
 
 
 def test_overfits_two_scenes(tmp_path, tiny_presets, monkeypatch, capsys):
-    """A few hundred steps on two one-view scenes of a 3-object set with other BOP ids, given
-    only as a BOP models folder: the loss collapses and ADD < 1 cm on them; ``mv6d eval`` then
-    needs no flag but the data, and ``--symmetric`` picks which objects ADD(-S) scores with ADD-S.
+    """A few hundred steps on the two arrangements of a ``train_pbr`` chunk of a 3-object set with
+    other BOP ids, given only as a BOP models folder: the loss collapses and ADD < 1 cm on them;
+    ``mv6d eval`` and ``launch.py --export`` then need no flag but the data, and ``--symmetric``
+    picks which objects ADD(-S) scores with ADD-S.
 
-    One camera per scene: with several, the keypoint offsets of a ball depend on which camera is
-    the reference, which a tiny network learns far more slowly.
+    One-view samples, the 25 cameras within 2 degrees of each other: with cameras far apart the
+    keypoint offsets of a ball depend on which camera is the reference, which a tiny network
+    learns far more slowly.
     """
-    data = write_tiny_dataset(
-        tmp_path / "data", shapes=OVERFIT_SHAPES, poses=OVERFIT_POSES, cameras=ring_cameras(3, distance_m=0.4)[1:2],
-        only_shapes=True,
-    )
+    data = write_tiny_pbr(tmp_path / "data", shapes=OVERFIT_SHAPES, poses=OVERFIT_POSES)
     monkeypatch.setitem(MODEL_PRESETS, "tiny-512", dataclasses.replace(tiny_model_config(), points_per_view=512))
     steps = 400
     cfg = TrainConfig(
         data=data, out=tmp_path / "run", model="tiny-512", steps=steps, base_lr=1e-4, max_lr=1e-2, cycle_steps=steps,
         augment=False, eval_every=0, checkpoint_every=steps, log_every=1, num_workers=0, progress=False,
+        view_counts=(1,),
     )  # fmt: skip
     train(cfg)
     totals = [r["total"] for r in _metrics(cfg.out)]
@@ -556,7 +581,9 @@ def test_overfits_two_scenes(tmp_path, tiny_presets, monkeypatch, capsys):
     png = tmp_path / "overlay.png"
     assert launch(["--data", str(data), "--scene", "0", "--checkpoint", str(cfg.out / CHECKPOINT_NAME),
                    "--export", str(png)]) == 0  # fmt: skip
-    assert png.is_file() and "wrote" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert png.is_file() and "wrote" in printed
+    assert "bop-pbr: train_pbr/ (train): 2 pbr scenes" in printed  # eval and launch say what they found
     # Models whose keypoints differ from those the checkpoint was trained with are refused.
     moved = tmp_path / "moved"
     shutil.copytree(data, moved)

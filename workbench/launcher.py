@@ -64,7 +64,9 @@ class LaunchOptions:
     scene: Annotated[int | None, tyro.conf.arg(metavar="INT", help_behavior_hint="(default: 42; with --watch: the newest scene)")] = None
     """scene id"""
     data: Annotated[Path | None, tyro.conf.arg(metavar="DIR", help_behavior_hint="(default: the cache, generating the scene once)")] = None
-    """dataset root"""
+    """dataset root: an MV-YCB root (mv6d generate) or a BOP root (train_pbr/, test/, ...)"""
+    layout: Literal["mv-ycb", "bop-pbr", "bop-video", "bop-multisensor"] | None = None
+    """layout of --data (default: recognised from its files)"""
     rig: Literal["fixcam", "wigglecam", "movingcam"] = "movingcam"
     """rig of the cached dataset"""
     checkpoint: Path = DEFAULT_CHECKPOINT
@@ -132,7 +134,7 @@ def parse_views(text: str | None) -> tuple[int, ...] | None:
     return views
 
 
-def open_source(data: Path | None, rig: str, scene_id: int) -> SceneSource:
+def open_source(data: Path | None, rig: str, scene_id: int, layout: str | None = None) -> SceneSource:
     """The scene source of the command line; LaunchError for a bad folder or scene id.
 
     Without ``data``: the cache folder of ``rig`` (scene ids 0..``CACHE_SCENE_COUNT - 1``,
@@ -147,13 +149,20 @@ def open_source(data: Path | None, rig: str, scene_id: int) -> SceneSource:
         return SceneSource.cache(cache_root(rig), rig, CACHE_SCENE_COUNT)
     if not data.is_dir():
         raise LaunchError(f"no dataset folder {data} (generate one with `mv6d generate --out {data}`, or omit --data)")
-    source = SceneSource(data, name=data.name or str(data))
+    try:
+        source = SceneSource(data, name=data.name or str(data), layout=layout)
+    except ValueError as exc:
+        raise LaunchError(_one_line(exc)) from None
+    if source.dataset is not None:
+        print(f"{data}: {source.dataset.describe()}", flush=True)
     ids = source.frame_ids()
     if not ids:
-        _explain_broken_scene(data, scene_id)
+        if source.dataset is None:
+            _explain_broken_scene(data, scene_id)
         raise LaunchError(f"{data} holds no complete scene (expected {data}/train/000042/... as written by `mv6d generate`)")
     if scene_id not in ids:
-        _explain_broken_scene(data, scene_id)
+        if source.dataset is None:
+            _explain_broken_scene(data, scene_id)
         raise LaunchError(f"scene {scene_id} is not in {data}: it holds {len(ids)} scenes, ids {ids[0]}..{ids[-1]}")
     if source.rig is None:
         source.rig = rig  # a dataset that does not record its rig: lit like the command line's
@@ -179,13 +188,13 @@ def _explain_broken_scene(data: Path, scene_id: int) -> None:
     raise LaunchError(f"scene {scene_id} in {path} is incomplete (a file of scene_gt_info.json, mask/ or mask_visib/ is missing)")
 
 
-def dataset_sources(data: Path | None, rig: str, scene_id: int) -> dict[str, SceneSource]:
+def dataset_sources(data: Path | None, rig: str, scene_id: int, layout: str | None = None) -> dict[str, SceneSource]:
     """The sources of the app's dataset selector, by name, the one to start on first.
 
     Without ``data``: the cache folder of every rig (``rig`` first), each generating missing
     scenes on demand. With ``data``: just that dataset.
     """
-    first = open_source(data, rig, scene_id)
+    first = open_source(data, rig, scene_id, layout)
     if data is not None:
         return {first.name: first}
     sources = {rig: first}
@@ -208,15 +217,21 @@ def load_checkpoint_or_fail(path: Path):
         raise LaunchError(f"bad checkpoint: {first.split('. ')[0]}") from None
 
 
-def _models_for(checkpoint: Path, data: Path | None):  # -> list[ObjectModel]
-    """The object models of a dataset (``DATA/models``, else the project's), checked against the
+def _models_for(checkpoint: Path, source: SceneSource | None):  # -> list[ObjectModel]
+    """The object models of a dataset (its ``models/``, else the project's), checked against the
     object table the checkpoint was trained with; LaunchError with one line otherwise."""
     from mv6d.data.models import dataset_models_dir, load_object_models
     from mv6d.data.objects import check_object_table
     from mv6d.train.checkpoint import stored_object_table
 
+    if source is None or source.root is None:
+        models_dir = None
+    elif source.dataset is not None:
+        models_dir = source.dataset.models_dir
+    else:
+        models_dir = dataset_models_dir(source.root)
     try:
-        models = load_object_models(dataset_models_dir(data) if data is not None else None)
+        models = load_object_models(models_dir)
         check_object_table(stored_object_table(checkpoint), models, f"checkpoint {checkpoint}")
     except ValueError as exc:
         raise LaunchError(_one_line(exc)) from None
@@ -242,7 +257,11 @@ def _check_objects(scene, source: SceneSource, known: Iterable[int]) -> None:
     unknown = sorted({int(o) for o in scene.obj_ids} - set(ids))
     if unknown:
         root = getattr(source, "root", None)
-        where = fmt.scene_dir(root, scene.scene_id) / "scene_gt.json" if root is not None else f"scene {scene.scene_id}"
+        dataset = getattr(source, "dataset", None)
+        if dataset is not None:
+            where = dataset.where(scene.scene_id)
+        else:
+            where = fmt.scene_dir(root, scene.scene_id) / "scene_gt.json" if root is not None else f"scene {scene.scene_id}"
         raise LaunchError(f"{where}: obj_id {unknown[0]} is not one of the model's objects {ids}")
 
 
@@ -421,7 +440,7 @@ def _run(options: LaunchOptions) -> int:
         pipeline = ScenePipeline(model, model_info(models), camera_poses=options.camera_poses)
         return _serve_watch(options, pipeline, models, views, noise)
     scene_id = 42 if options.scene is None else options.scene
-    sources = dataset_sources(options.data, options.rig, scene_id)
+    sources = dataset_sources(options.data, options.rig, scene_id, options.layout)
     model, _cfg = load_checkpoint_or_fail(options.checkpoint)
     scene = _load(next(iter(sources.values())), scene_id)
     if views is not None and max(views) >= scene.num_views:
@@ -432,7 +451,7 @@ def _run(options: LaunchOptions) -> int:
     from mv6d.data.objects import model_info
     from workbench.pipeline import ScenePipeline
 
-    models = _models_for(options.checkpoint, options.data)
+    models = _models_for(options.checkpoint, next(iter(sources.values())) if options.data is not None else None)
     info = model_info(models)
     _check_objects(scene, next(iter(sources.values())), set(info.keypoints) & set(_cfg.classes))
     pipeline = ScenePipeline(model, info, camera_poses=options.camera_poses)

@@ -175,23 +175,37 @@ class SceneSource:
     Thread-safe: a scene is generated once even when two threads ask for it.
     """
 
-    def __init__(self, root: Path | str, split: str | None = None, name: str | None = None) -> None:
+    def __init__(
+        self, root: Path | str, split: str | None = None, name: str | None = None, layout: str | None = None
+    ) -> None:
         """Index the dataset at ``root``.
 
         Args:
-            root: dataset root (``camera.json``, ``train/``, ``test/``; see ``mv6d.data.format``).
+            root: dataset root of any layout (``mv6d.data.layouts``): an MV-YCB root
+                (``camera.json``, ``train/``, ``test/``; see ``mv6d.data.format``) or a BOP root.
             split: "train" or "test" to list only that split's scenes; None: both.
             name: shown by the app's dataset selector; default "dataset ROOT_NAME (split)".
+            layout: the layout of ``root``; None recognises it.
 
         Raises:
-            ValueError: ``root`` is not a directory or ``split`` is not one of the splits.
+            ValueError: ``root`` is not a directory, ``split`` is not one of the splits, or the
+                folder holds no dataset of the layout.
         """
+        from mv6d.data.layouts import MvYcbLayout, open_dataset
+
         root = _check_root(root)
         if split not in (None, "train", "test"):
             raise ValueError(f"split must be None, 'train' or 'test', got {split!r}")
         default = f"dataset {root.name}" + (f" ({split})" if split else "")
+        dataset = open_dataset(root, layout)
         self._setup(default if name is None else str(name), root, _dataset_rig(root), split, False)
-        self._ids = self._scan()
+        # an MV-YCB root lists its complete scenes (it may be half generated); others their index
+        self.dataset = None if isinstance(dataset, MvYcbLayout) else dataset
+        """The opened BOP dataset (None for an MV-YCB root, read with ``mv6d.data.format``)."""
+        if self.dataset is None:
+            self._ids = self._scan()
+        else:
+            self._ids = self.dataset.scene_ids(split or "all")  # type: ignore[arg-type]
 
     def _setup(self, name: str, root: Path | None, rig: str | None, split: str | None, generate: bool) -> None:
         self.name = name
@@ -204,6 +218,7 @@ class SceneSource:
         """True for the cache: a scene missing on disk is generated when loaded."""
         self.generated: list[int] = []
         """Scenes this source generated, in order."""
+        self.dataset = getattr(self, "dataset", None)
         self._records: dict[int, SceneRecord] | None = None
         self._generate_lock = threading.Lock()
         self._closed = threading.Event()
@@ -266,6 +281,8 @@ class SceneSource:
         """True when the scene loads without being generated (complete on disk, or in memory)."""
         if self._records is not None:
             return int(scene_id) in self._records
+        if self.dataset is not None:
+            return int(scene_id) in self._ids
         assert self.root is not None
         return fmt.is_complete_scene(fmt.scene_dir(self.root, int(scene_id)))
 
@@ -281,6 +298,8 @@ class SceneSource:
             raise SceneError(f"scene {scene_id} is not a complete scene of {self.name} (have {len(self._ids)} scenes, ids {lo}..{hi})")
         if self._records is not None:
             return self._records[scene_id]
+        if self.dataset is not None:
+            return self.dataset.load(scene_id)
         assert self.root is not None
         path = fmt.scene_dir(self.root, scene_id)
         if not fmt.is_complete_scene(path):

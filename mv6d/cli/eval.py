@@ -21,6 +21,7 @@ def eval_checkpoint(
     checkpoint: Path,
     data: Path,
     split: Literal["train", "test", "all"] = "test",
+    layout: Literal["mv-ycb", "bop-pbr", "bop-video", "bop-multisensor"] | None = None,
     views: str = "3",
     method: str = "mv6d",
     cameras: Literal["true", "nominal"] = "true",
@@ -48,8 +49,9 @@ def eval_checkpoint(
 
     Args:
         checkpoint: Checkpoint file (``latest.pt`` of a run or a shipped one).
-        data: Dataset root (``mv6d generate``).
-        split: Scenes of split.json: test, train or all (both).
+        data: Dataset root: an MV-YCB root (``mv6d generate``) or a BOP root (train_pbr/, test/, ...).
+        split: Scenes of split.json (a BOP root: its test*/val* or train* folders): test, train or all.
+        layout: The layout of --data (mv6d/data/layouts.py); default: recognised from its files.
         views: View counts, comma separated, e.g. 3 or 1,2,3,4 (Table III layout).
         method: Methods, comma separated: mv6d, pvn3d, cosypose, cosypose-unknown (camera poses estimated from the objects), mv6d-unknown (mv6d fused with those estimated poses).
         cameras: Camera poses given to every method: true, or the scenes' nominal ones (WiggleCam).
@@ -94,14 +96,19 @@ def eval_checkpoint(
     counts = _int_list(views, "views")
     if not Path(checkpoint).is_file():
         raise SystemExit(f"mv6d eval: checkpoint {checkpoint} does not exist")
-    if not (Path(data) / "split.json").is_file():
-        raise SystemExit(f"mv6d eval: {data} is not a dataset root (no split.json)")
+    from mv6d.data.layouts import open_dataset
+
+    try:
+        dataset = open_dataset(data, layout)
+    except ValueError as exc:
+        raise SystemExit(f"mv6d eval: {exc}") from None
+    print(f"{data}: {dataset.describe()}")
 
     import torch
 
     from mv6d.data.camera_noise import CameraPoseNoise
     from mv6d.data.dataset import LoaderConfig
-    from mv6d.data.models import dataset_models_dir, load_object_models
+    from mv6d.data.models import load_object_models
     from mv6d.eval.bop_csv import bop_estimates_of_run, write_bop_csv
     from mv6d.eval.plots import plot_accuracy_curves
     from mv6d.eval.report import format_document
@@ -115,7 +122,7 @@ def eval_checkpoint(
     if threads is not None:
         torch.set_num_threads(threads)
     try:
-        ids = select_scene_ids(Path(data), split, scenes)
+        ids = select_scene_ids(dataset, split, scenes)
         if not (math.isfinite(camera_noise_mm) and camera_noise_mm >= 0):
             raise ValueError(f"--camera-noise-mm must be a finite number >= 0, got {camera_noise_mm}")
         overrides = {
@@ -133,12 +140,12 @@ def eval_checkpoint(
     step = stored.get("step")
     del stored
     table = stored_object_table(checkpoint)
-    models_dir = models if models is not None else dataset_models_dir(data)
+    models_dir = models if models is not None else dataset.models_dir
     try:
         object_models = load_object_models(models_dir)
         check_object_table(table, object_models, f"checkpoint {checkpoint}")
         info = model_info(object_models, symmetry_rule)
-        check_objects_known(Path(data), ids, cfg.classes, {m.obj_id for m in object_models})
+        check_objects_known(dataset, ids, cfg.classes, {m.obj_id for m in object_models})
     except ValueError as exc:
         raise SystemExit(f"mv6d eval: {exc}") from None
     run_settings = RunSettings(
@@ -149,7 +156,7 @@ def eval_checkpoint(
     )
     single = f"single-view model: {Path(checkpoint).name} (step {step}, trained on view counts {trained})"
     doc = evaluate_scenes(
-        model, Path(data), ids, methods, counts, info, MethodSettings(run_settings),
+        model, dataset, ids, methods, counts, info, MethodSettings(run_settings),
         checkpoint=str(checkpoint), split=split, notes={"pvn3d": single, "cosypose": single, "cosypose-unknown": single, "mv6d-unknown": single}, progress=progress,
         symmetric_rule=symmetry_rule_name(symmetry_rule),
     )  # fmt: skip

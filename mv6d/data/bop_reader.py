@@ -33,11 +33,11 @@ from typing import Any
 import cv2
 import numpy as np
 
-from mv6d.data.format import SceneRecord, load_scene_camera, load_scene_gt, pose_from_bop
+from mv6d.data.format import SceneRecord, load_image_table, load_scene_camera, load_scene_gt, pose_from_bop
 from mv6d.geometry.camera import Intrinsics
 from mv6d.geometry.se3 import compose, invert_transform, rotation_angle_rad
 
-__all__ = ["read_bop_scene_as_multiview", "choose_distinct_views", "viewing_directions"]
+__all__ = ["read_bop_scene_as_multiview", "read_tables", "choose_distinct_views", "viewing_directions"]
 
 
 def _as_int(value: object, name: str) -> int:
@@ -56,13 +56,28 @@ def _imread(path: Path, flags: int) -> np.ndarray:
     return image
 
 
-def _rgb_path(scene_path: Path, im_id: int) -> Path:
+def _rgb_path(scene_path: Path, im_id: int, suffix: str = "") -> Path:
     """BOP stores colour as PNG or JPEG depending on the data set."""
     for ext in ("png", "jpg"):
-        path = scene_path / "rgb" / f"{im_id:06d}.{ext}"
+        path = scene_path / f"rgb{suffix}" / f"{im_id:06d}.{ext}"
         if path.is_file():
             return path
-    raise FileNotFoundError(f"missing colour image: {scene_path / 'rgb' / f'{im_id:06d}.png'} (or .jpg)")
+    raise FileNotFoundError(f"missing colour image: {scene_path / f'rgb{suffix}' / f'{im_id:06d}.png'} (or .jpg)")
+
+
+def _depth_to_colour_size(depth: np.ndarray, width: int, height: int, path: Path) -> np.ndarray:
+    """A depth image registered to its colour image: resized (nearest) where its resolution
+    differs by one scale factor; a ValueError where the aspect ratios differ (no registration
+    could map one onto the other without a calibration this layout does not hold)."""
+    h, w = depth.shape
+    if (w, h) == (width, height):
+        return depth
+    if abs(w * height - h * width) > max(w, h):  # not one scale factor, to a pixel
+        raise ValueError(
+            f"{path} is {w}x{h} but its colour image is {width}x{height}: mixed resolutions with "
+            "different aspect ratios; BOP depth must be registered to the colour image"
+        )
+    return cv2.resize(depth, (width, height), interpolation=cv2.INTER_NEAREST)
 
 
 def _check_im_ids(im_ids: Sequence[int], available: set[int], scene_path: Path) -> list[int]:
@@ -133,6 +148,8 @@ def read_bop_scene_as_multiview(
     anchor_obj_id: int | None = None,
     max_translation_m: float = 0.01,
     max_rotation_deg: float = 5.0,
+    sensor: str | None = None,
+    tables: tuple[dict[int, dict[str, Any]], dict[int, list[dict[str, Any]]]] | None = None,
 ) -> SceneRecord:
     """Read chosen images of a BOP scene as the views of one multi-view scene.
 
@@ -147,6 +164,10 @@ def read_bop_scene_as_multiview(
         max_translation_m: largest difference of an object's world position between two images,
             metres.
         max_rotation_deg: largest difference of an object's world orientation, degrees.
+        sensor: one sensor of a multi-sensor scene (BOP-H3 layout: ``scene_camera_{sensor}.json``,
+            ``rgb_{sensor}/``, ...); None for the plain names.
+        tables: the scene's ``(scene_camera, scene_gt)`` tables already read (callers that read
+            many samples of one chunk keep them); None reads them.
 
     Returns:
         A ``SceneRecord`` with ``V = len(im_ids)`` views, every object listed by any chosen image
@@ -162,7 +183,8 @@ def read_bop_scene_as_multiview(
     for name, value in (("max_translation_m", max_translation_m), ("max_rotation_deg", max_rotation_deg)):
         if not (np.isfinite(value) and value >= 0):
             raise ValueError(f"{name} must be a finite number >= 0, got {value}")
-    cameras, gts = load_scene_camera(scene_path), load_scene_gt(scene_path)
+    suffix = "" if sensor is None else f"_{sensor}"
+    cameras, gts = tables if tables is not None else read_tables(scene_path, sensor)
     ids = _check_im_ids(im_ids, set(cameras) & set(gts), scene_path)
     T_world_cam = _camera_poses(cameras, gts, ids, anchor_obj_id, scene_path)
 
@@ -203,32 +225,33 @@ def read_bop_scene_as_multiview(
             found[k] = g
         gt_index.append(found)
 
-    first_rgb = _imread(_rgb_path(scene_path, ids[0]), cv2.IMREAD_COLOR)
+    first_rgb = _imread(_rgb_path(scene_path, ids[0], suffix), cv2.IMREAD_COLOR)
     height, width = first_rgb.shape[:2]
     intrinsics = Intrinsics.from_K(K0, width, height)
-    has_full = (scene_path / "mask").is_dir()
+    has_full = (scene_path / f"mask{suffix}").is_dir()
     V, K = len(ids), len(obj_ids)
     rgb = np.zeros((V, height, width, 3), np.uint8)
     depth = np.zeros((V, height, width), np.float32)
     masks_visib = np.zeros((V, K, height, width), bool)
     masks_full = np.zeros((V, K, height, width), bool)
     for n, im in enumerate(ids):
-        colour = first_rgb if n == 0 else _imread(_rgb_path(scene_path, im), cv2.IMREAD_COLOR)
-        raw_depth = _imread(scene_path / "depth" / f"{im:06d}.png", cv2.IMREAD_UNCHANGED)
-        if colour.shape[:2] != (height, width) or raw_depth.shape != (height, width):
+        colour = first_rgb if n == 0 else _imread(_rgb_path(scene_path, im, suffix), cv2.IMREAD_COLOR)
+        depth_path = scene_path / f"depth{suffix}" / f"{im:06d}.png"
+        raw_depth = _depth_to_colour_size(_imread(depth_path, cv2.IMREAD_UNCHANGED), *colour.shape[1::-1], depth_path)
+        if colour.shape[:2] != (height, width):
             raise ValueError(
-                f"image {im} is {colour.shape[1]}x{colour.shape[0]} (depth "
-                f"{raw_depth.shape[1]}x{raw_depth.shape[0]}), but image {ids[0]} is {width}x{height}"
+                f"{scene_path}: image {im} is {colour.shape[1]}x{colour.shape[0]}, but image {ids[0]} is "
+                f"{width}x{height}"
             )
         rgb[n] = cv2.cvtColor(colour, cv2.COLOR_BGR2RGB)
         if "depth_scale" not in cameras[im]:
-            raise ValueError(f"{scene_path}: image {im} has no depth_scale in scene_camera.json")
+            raise ValueError(f"{scene_path}: image {im} has no depth_scale in scene_camera{suffix}.json")
         depth[n] = raw_depth.astype(np.float32) * np.float32(float(cameras[im]["depth_scale"]) / 1000.0)
         for k, g in gt_index[n].items():
             name = f"{im:06d}_{g:06d}.png"
-            masks_visib[n, k] = _imread(scene_path / "mask_visib" / name, cv2.IMREAD_GRAYSCALE) > 0
+            masks_visib[n, k] = _imread(scene_path / f"mask_visib{suffix}" / name, cv2.IMREAD_GRAYSCALE) > 0
             if has_full:
-                masks_full[n, k] = _imread(scene_path / "mask" / name, cv2.IMREAD_GRAYSCALE) > 0
+                masks_full[n, k] = _imread(scene_path / f"mask{suffix}" / name, cv2.IMREAD_GRAYSCALE) > 0
     if not has_full:
         masks_full = masks_visib.copy()  # stand-in, see the module docstring
 
@@ -243,6 +266,17 @@ def read_bop_scene_as_multiview(
         T_world_obj=np.stack(T_world_obj) if K else np.zeros((0, 4, 4)),
         masks_visib=masks_visib,
         masks_full=masks_full,
+    )
+
+
+def read_tables(
+    scene_path: Path, sensor: str | None = None
+) -> tuple[dict[int, dict[str, Any]], dict[int, list[dict[str, Any]]]]:
+    """``(scene_camera, scene_gt)`` of a BOP scene folder (of one sensor: ``*_{sensor}.json``)."""
+    suffix = "" if sensor is None else f"_{sensor}"
+    return (
+        load_image_table(Path(scene_path) / f"scene_camera{suffix}.json", dict),
+        load_image_table(Path(scene_path) / f"scene_gt{suffix}.json", list),
     )
 
 

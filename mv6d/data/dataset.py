@@ -38,7 +38,8 @@ import torch.utils.data
 
 from mv6d.data.augment import AugmentConfig, augment_rgb
 from mv6d.data.camera_noise import CameraPoseNoise, CameraSource, apply_camera_noise, base_camera_poses
-from mv6d.data.format import SceneRecord, load_scene, load_scene_camera, load_split_json, scene_dir, split_of
+from mv6d.data.format import SceneRecord
+from mv6d.data.layouts import DatasetLayout, open_dataset
 from mv6d.data.models import NUM_KEYPOINTS, ObjectModel
 from mv6d.data.objects import CLASS_OBJ_IDS, class_obj_ids, keypoints_by_obj_id, label_of_obj_id
 from mv6d.data.seeds import STREAMS, sample_seed_sequence
@@ -408,7 +409,7 @@ class MultiViewDataset(torch.utils.data.Dataset):
 
     def __init__(
         self,
-        root: Path | str,
+        root: Path | str | DatasetLayout,
         split: Literal["train", "test"],
         models: Sequence[ObjectModel] | Mapping[int, np.ndarray],
         view_lists: Mapping[int, Sequence[Sequence[int]]] | Sequence[Sequence[int]],
@@ -416,11 +417,13 @@ class MultiViewDataset(torch.utils.data.Dataset):
         scene_ids: Sequence[int] | None = None,
         cameras: CameraSource = "true",
         camera_noise: CameraPoseNoise = CameraPoseNoise(),
+        redraw_partners: bool = False,
     ) -> None:
         """Index a split.
 
         Args:
-            root: dataset root (holding ``split.json`` and ``{split}/{scene:06d}/``).
+            root: a dataset root of any layout (``mv6d.data.layouts.open_dataset``), or the
+                opened dataset.
             split: ``"train"`` or ``"test"``.
             models: object models or ``obj_id -> (9, 3)`` keypoints (``keypoints_by_obj_id``).
             view_lists: ``{view count: [view list, ...]}`` (``training_view_lists``) or a plain
@@ -430,6 +433,9 @@ class MultiViewDataset(torch.utils.data.Dataset):
                 must belong to ``split``.
             cameras: camera poses given to the model, ``"true"`` or the scenes' ``"nominal"`` ones.
             camera_noise: noise on the given poses, drawn anew every epoch.
+            redraw_partners: keep each view list's first (reference) camera and draw its other
+                cameras anew every epoch, among all the scene's cameras (many-camera layouts
+                such as bop-pbr, where every combination would be far too many items).
         """
         if split not in ("train", "test"):
             raise ValueError(f"split must be 'train' or 'test', got {split!r}")
@@ -437,7 +443,9 @@ class MultiViewDataset(torch.utils.data.Dataset):
             raise ValueError(f"cfg must be a LoaderConfig, got {type(cfg).__name__}")
         if split == "test" and cfg.augment is not None:
             raise ValueError("cfg.augment must be None for the test split: augmentation is for training only")
-        self.root = Path(root)
+        self.layout = root if isinstance(root, DatasetLayout) else open_dataset(root)
+        self.root = self.layout.root
+        self.redraw_partners = bool(redraw_partners)
         self.split = split
         self.cfg = cfg
         if cameras not in ("true", "nominal"):
@@ -448,13 +456,15 @@ class MultiViewDataset(torch.utils.data.Dataset):
         self.camera_noise = camera_noise
         self.keypoints = keypoints_by_obj_id(models)
         self.view_lists = _normalise_view_lists(view_lists)
-        ids = load_split_json(self.root)[split] if scene_ids is None else [int(s) for s in scene_ids]
-        wrong = [s for s in ids if split_of(s) != split]
-        if wrong:
-            raise ValueError(f"scene_ids {wrong[:5]} belong to the other split, not {split!r}")
-        absent = [s for s in ids if not scene_dir(self.root, s).is_dir()]
+        known = self.layout.scene_ids(split)
+        ids = known if scene_ids is None else [int(s) for s in scene_ids]
+        absent = sorted(set(ids) - set(known))
         if absent:
-            raise ValueError(f"scene_ids {absent[:5]} have no folder under {self.root / split}")
+            others = set(self.layout.scene_ids("all"))
+            wrong = [s for s in absent if s in others]
+            if wrong:
+                raise ValueError(f"scene_ids {wrong[:5]} belong to the other split, not {split!r}")
+            raise ValueError(f"scene_ids {absent[:5]} are not scenes of {self.root} ({self.layout.describe()})")
         self.scene_ids = ids
         self.items: list[tuple[int, tuple[int, ...]]] = [
             (s, vl) for count in self.view_lists for s in ids for vl in self.view_lists[count]
@@ -479,13 +489,17 @@ class MultiViewDataset(torch.utils.data.Dataset):
         if not -len(self.items) <= index < len(self.items):
             raise IndexError(f"index {index} out of range for {len(self.items)} items")
         scene_id, view_list = self.items[index]
+        num_cameras = self.layout.num_views(scene_id)
+        _check_view_list(view_list, num_cameras, f"scene {scene_id}")
+        seeds = sample_seed_sequence(self.cfg.seed, self.epoch, scene_id, view_list)
+        if self.redraw_partners and len(view_list) > 1:
+            rng = np.random.default_rng(np.random.SeedSequence([self.cfg.seed, self.epoch, scene_id, *view_list, 7]))
+            others = [c for c in range(num_cameras) if c != view_list[0]]
+            view_list = (view_list[0], *sorted(int(c) for c in rng.choice(others, len(view_list) - 1, replace=False)))
         # Read only this sample's views (and no full masks): a 1-view sample of a 4-view scene
         # then costs a quarter of the PNG decoding.
-        path = scene_dir(self.root, scene_id)
-        _check_view_list(view_list, len(load_scene_camera(path)), f"scene {scene_id}")
         cameras = sorted(set(view_list))
-        scene = load_scene(path, scene_id=scene_id, views=cameras, with_full_masks=False)
-        seeds = sample_seed_sequence(self.cfg.seed, self.epoch, scene_id, view_list)
+        scene = self.layout.load(scene_id, views=cameras, with_full_masks=False)
         local = tuple(cameras.index(c) for c in view_list)
         given = apply_camera_noise(
             base_camera_poses(scene, self.cameras)[list(local)], view_list, self.camera_noise, scene_id, self.epoch

@@ -232,57 +232,77 @@ def pose_from_bop(R: Sequence[float], t_mm: Sequence[float]) -> np.ndarray:
 
 def save_scene(out_dir: Path, scene: SceneRecord) -> None:
     """Write one scene in the BOP layout into ``out_dir`` (created; must not exist or be empty)."""
+    tables = write_images(out_dir, scene, range(scene.num_views))
+    for name, table in zip(("scene_camera", "scene_gt", "scene_gt_info"), tables):
+        dump_json(Path(out_dir) / f"{name}.json", table)
+
+
+def write_images(
+    out_dir: Path, scene: SceneRecord, im_ids: Sequence[int], suffix: str = "", rgb_ext: str = "png"
+) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+    """Write the views of ``scene`` as BOP images ``im_ids`` (view ``i`` is image ``im_ids[i]``)
+    into ``out_dir`` and return their ``(scene_camera, scene_gt, scene_gt_info)`` entries.
+
+    ``suffix`` names one sensor's folders (``rgb_{sensor}``, ...: ``suffix="_{sensor}"``);
+    ``rgb_ext`` is ``png`` or ``jpg`` (as BlenderProc writes ``train_pbr``).
+    """
     out_dir = Path(out_dir)
+    im_ids = [int(i) for i in im_ids]
+    if len(im_ids) != scene.num_views:
+        raise ValueError(f"im_ids must give each of the {scene.num_views} views an id, got {len(im_ids)}")
     for sub in ("rgb", "depth", "mask", "mask_visib"):
-        (out_dir / sub).mkdir(parents=True, exist_ok=True)
+        (out_dir / f"{sub}{suffix}").mkdir(parents=True, exist_ok=True)
     K_list = [round(float(x), 6) for x in scene.intrinsics.K.reshape(-1)]
     scene_camera: dict[str, Any] = {}
     scene_gt: dict[str, Any] = {}
     scene_gt_info: dict[str, Any] = {}
     fract = scene.visib_fract()
     boxes_full, boxes_visib = mask_bboxes(scene.masks_full), mask_bboxes(scene.masks_visib)
-    for im in range(scene.num_views):
-        T_cam_world = invert_transform(scene.T_world_cam[im])
+    for view, im in enumerate(im_ids):
+        T_cam_world = invert_transform(scene.T_world_cam[view])
         R_w2c, t_w2c = pose_to_bop(T_cam_world)
         camera = {"cam_K": K_list, "depth_scale": DEPTH_SCALE_MM, "cam_R_w2c": R_w2c, "cam_t_w2c": t_w2c}
         if scene.T_world_cam_nominal is not None:
-            R_nom, t_nom = pose_to_bop(invert_transform(scene.T_world_cam_nominal[im]))
+            R_nom, t_nom = pose_to_bop(invert_transform(scene.T_world_cam_nominal[view]))
             camera.update(cam_R_w2c_nominal=R_nom, cam_t_w2c_nominal=t_nom)
         scene_camera[str(im)] = camera
 
-        depth = scene.depth_m[im]
+        depth = scene.depth_m[view]
         valid = np.isfinite(depth) & (depth > 0)
         depth_units = np.where(valid, np.round(depth * 1000.0 / DEPTH_SCALE_MM), 0)
         if depth_units.max(initial=0) > np.iinfo(np.uint16).max:
-            raise ValueError(f"view {im}: depth beyond {np.iinfo(np.uint16).max * DEPTH_SCALE_MM / 1000:.2f} m")
-        _write_png(out_dir / "depth" / f"{im:06d}.png", depth_units.astype(np.uint16))
-        _write_png(out_dir / "rgb" / f"{im:06d}.png", cv2.cvtColor(scene.rgb[im], cv2.COLOR_RGB2BGR))
+            raise ValueError(f"view {view}: depth beyond {np.iinfo(np.uint16).max * DEPTH_SCALE_MM / 1000:.2f} m")
+        _write_png(out_dir / f"depth{suffix}" / f"{im:06d}.png", depth_units.astype(np.uint16))
+        bgr = cv2.cvtColor(scene.rgb[view], cv2.COLOR_RGB2BGR)
+        if rgb_ext == "jpg":
+            if not cv2.imwrite(str(out_dir / f"rgb{suffix}" / f"{im:06d}.jpg"), bgr, [cv2.IMWRITE_JPEG_QUALITY, 95]):
+                raise OSError(f"could not write {out_dir / f'rgb{suffix}' / f'{im:06d}.jpg'}")
+        else:
+            _write_png(out_dir / f"rgb{suffix}" / f"{im:06d}.png", bgr)
 
         gts, infos = [], []
         for gt, obj_id in enumerate(scene.obj_ids):
             R_m2c, t_m2c = pose_to_bop(T_cam_world @ scene.T_world_obj[gt])
             gts.append({"obj_id": int(obj_id), "cam_R_m2c": R_m2c, "cam_t_m2c": t_m2c})
-            full, visib = scene.masks_full[im, gt], scene.masks_visib[im, gt]
-            _write_png(out_dir / "mask" / f"{im:06d}_{gt:06d}.png", full.astype(np.uint8) * 255)
-            _write_png(out_dir / "mask_visib" / f"{im:06d}_{gt:06d}.png", visib.astype(np.uint8) * 255)
+            full, visib = scene.masks_full[view, gt], scene.masks_visib[view, gt]
+            _write_png(out_dir / f"mask{suffix}" / f"{im:06d}_{gt:06d}.png", full.astype(np.uint8) * 255)
+            _write_png(out_dir / f"mask_visib{suffix}" / f"{im:06d}_{gt:06d}.png", visib.astype(np.uint8) * 255)
             infos.append(
                 {
-                    "bbox_obj": [int(x) for x in boxes_full[im, gt]],
-                    "bbox_visib": [int(x) for x in boxes_visib[im, gt]],
+                    "bbox_obj": [int(x) for x in boxes_full[view, gt]],
+                    "bbox_visib": [int(x) for x in boxes_visib[view, gt]],
                     "px_count_all": int(full.sum()),
                     "px_count_valid": int((full & valid).sum()),
                     "px_count_visib": int(visib.sum()),
-                    "visib_fract": round(float(fract[im, gt]), 6),
+                    "visib_fract": round(float(fract[view, gt]), 6),
                 }
             )
         scene_gt[str(im)] = gts
         scene_gt_info[str(im)] = infos
-    dump_json(out_dir / "scene_camera.json", scene_camera)
-    dump_json(out_dir / "scene_gt.json", scene_gt)
-    dump_json(out_dir / "scene_gt_info.json", scene_gt_info)
+    return scene_camera, scene_gt, scene_gt_info
 
 
-def _load_image_table(path: Path, value_type: type) -> dict[int, Any]:
+def load_image_table(path: Path, value_type: type) -> dict[int, Any]:
     """A BOP per-image JSON table (``{"0": ..., "1": ...}``) with int keys, its shape checked."""
     data = load_json(path)
     if not isinstance(data, dict):
@@ -299,17 +319,17 @@ def _load_image_table(path: Path, value_type: type) -> dict[int, Any]:
 
 def load_scene_camera(scene_path: Path) -> dict[int, dict[str, Any]]:
     """scene_camera.json with int keys (raw values, mm)."""
-    return _load_image_table(Path(scene_path) / "scene_camera.json", dict)
+    return load_image_table(Path(scene_path) / "scene_camera.json", dict)
 
 
 def load_scene_gt(scene_path: Path) -> dict[int, list[dict[str, Any]]]:
     """scene_gt.json with int keys (raw values, mm)."""
-    return _load_image_table(Path(scene_path) / "scene_gt.json", list)
+    return load_image_table(Path(scene_path) / "scene_gt.json", list)
 
 
 def load_scene_gt_info(scene_path: Path) -> dict[int, list[dict[str, Any]]]:
     """scene_gt_info.json with int keys."""
-    return _load_image_table(Path(scene_path) / "scene_gt_info.json", list)
+    return load_image_table(Path(scene_path) / "scene_gt_info.json", list)
 
 
 def _field(entry: dict[str, Any], key: str, where: str) -> Any:

@@ -64,13 +64,14 @@ def parse_scene_range(text: str) -> list[int]:
     return sorted(ids)
 
 
-def _init_worker(rig: str, models_dir: str, depth_noise_m: float) -> None:
+def _init_worker(rig: str, models_dir: str, depth_noise_m: float, intrinsics: tuple | None = None) -> None:
     from mv6d.data.models import load_object_models
     from mv6d.data.synth.render import SceneRenderer
+    from mv6d.geometry.camera import Intrinsics
 
     _worker_state["rig"] = rig
     _worker_state["models"] = load_object_models(Path(models_dir))
-    _worker_state["renderer"] = SceneRenderer()
+    _worker_state["renderer"] = SceneRenderer(Intrinsics(*intrinsics)) if intrinsics else SceneRenderer()
     _worker_state["depth_noise_m"] = depth_noise_m
 
 
@@ -156,7 +157,7 @@ def texture_set_of(label: str) -> str:
     return {v: k for k, v in _texture_set_labels().items()}.get(str(label), str(label))
 
 
-def write_dataset_files(root: Path, rig: str, models_dir: Path) -> None:
+def write_dataset_files(root: Path, rig: str, models_dir: Path, intrinsics=None) -> None:
     """Dataset-level files: camera.json, dataset_info.json and a copy of the models folder (a
     BOP folder; a google_16k tree is not copied, the project's geometry scores it alike)."""
     from mv6d.data.synth.rigs import RIGS
@@ -175,7 +176,7 @@ def write_dataset_files(root: Path, rig: str, models_dir: Path) -> None:
                     "choose another --out"
                 )
     root.mkdir(parents=True, exist_ok=True)
-    fmt.save_camera_json(root, MVYCB_INTRINSICS)
+    fmt.save_camera_json(root, intrinsics or MVYCB_INTRINSICS)
     fmt.dump_json(root / "dataset_info.json", info)
     source = Path(models_dir)
     target = root / "models"
@@ -192,9 +193,11 @@ def generate_dataset(
     depth_noise_m: float = 0.0,
     progress: bool = True,
     textures: str | None = None,
+    intrinsics=None,
 ) -> GenerationReport:
     """Generate (or complete) a dataset of ``scene_ids`` for ``rig`` under ``out``, rendering the
-    objects of ``models_dir``, or of the texture set ``textures`` (see :func:`render_models_dir`)."""
+    objects of ``models_dir``, or of the texture set ``textures`` (see :func:`render_models_dir`),
+    with ``intrinsics`` (an ``Intrinsics``; None: the MV-YCB camera)."""
     from tqdm import tqdm
 
     from mv6d.data.synth.rigs import RIGS
@@ -205,13 +208,16 @@ def generate_dataset(
         raise ValueError(f"workers must be >= 1, got {workers}")
     out = Path(out)
     models_dir = render_models_dir(models_dir, textures)
-    write_dataset_files(out, rig, models_dir)
+    write_dataset_files(out, rig, models_dir, intrinsics)
     shutil.rmtree(out / ".tmp", ignore_errors=True)  # leftovers of a killed run
     (out / ".tmp").mkdir(parents=True)
 
     outcomes: list[SceneOutcome] = []
     tasks = [(str(out), int(i)) for i in scene_ids]
-    init_args = (rig, str(models_dir), depth_noise_m)
+    camera = None if intrinsics is None else (
+        intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy, intrinsics.width, intrinsics.height
+    )  # fmt: skip
+    init_args = (rig, str(models_dir), depth_noise_m, camera)
     bar = tqdm(total=len(tasks), unit="scene", desc=f"generate {rig}", disable=not progress, dynamic_ncols=True)
 
     def record(outcome: SceneOutcome) -> None:

@@ -26,15 +26,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mv6d.data.format import (
-    load_scene,
-    load_scene_gt,
-    load_scene_gt_info,
-    load_split_json,
-    pose_from_bop,
-    scene_dir,
-)
+from mv6d.data.format import load_scene_gt, load_scene_gt_info, pose_from_bop
 from mv6d.data.generate import parse_scene_range
+from mv6d.data.layouts import DatasetLayout, MvYcbLayout, open_dataset
 from mv6d.eval.document import EvalDocument, EvalRun, ObjectRecord, as_pose
 from mv6d.eval.methods import METHODS, MethodEstimate, MethodSettings, SingleViewCache, estimate_poses
 from mv6d.metrics import ObjectResult
@@ -53,11 +47,11 @@ SPLITS: tuple[str, ...] = ("train", "test", "all")
 _NO_SCENE_NOTE = "{m} (no scene could be evaluated)"
 
 
-def select_scene_ids(root: Path, split: str, scenes: str | None = None) -> list[int]:
-    """Scene ids of ``split`` ("train", "test" or "all" = both) from ``root/split.json``.
+def select_scene_ids(root: Path | DatasetLayout, split: str, scenes: str | None = None) -> list[int]:
+    """Scene ids of ``split`` ("train", "test" or "all" = both) of a dataset.
 
     Args:
-        root: dataset root.
+        root: dataset root (any layout, ``mv6d.data.layouts``) or the opened dataset.
         split: which split.
         scenes: optional id filter, ``"A:B"`` (B exclusive), ``"N"`` or a comma list of both:
             the split's ids among these (e.g. ``"0:100"`` of the test split: 9, 19, ..., 99).
@@ -67,8 +61,9 @@ def select_scene_ids(root: Path, split: str, scenes: str | None = None) -> list[
     """
     if split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
-    table = load_split_json(Path(root))
-    ids = sorted(table["train"] + table["test"]) if split == "all" else sorted(table[split])
+    dataset = _opened(root)
+    root = dataset.root
+    ids = dataset.scene_ids(split)  # type: ignore[arg-type]
     if scenes is not None:
         wanted = set(parse_scene_range(scenes))
         ids = [s for s in ids if s in wanted]
@@ -85,9 +80,17 @@ def view_list_of(views: int) -> tuple[int, ...]:
     return tuple(range(int(views)))
 
 
-def _objects_from_files(root: Path, scene_id: int, view_list: Sequence[int]) -> tuple[list[tuple[int, np.ndarray]], str]:
+def _opened(root: Path | str | DatasetLayout) -> DatasetLayout:
+    return root if isinstance(root, DatasetLayout) else open_dataset(root)
+
+
+def _objects_from_files(
+    dataset: DatasetLayout, scene_id: int, view_list: Sequence[int]
+) -> tuple[list[tuple[int, np.ndarray]], str]:
     """``[(obj_id, T_ref_obj_gt)]`` of an unreadable scene from its JSON files, and a remark."""
-    path = scene_dir(root, scene_id)
+    if not isinstance(dataset, MvYcbLayout):
+        return [], "; no object is counted (its ground truth is read with its images in this layout)"
+    path = dataset.where(scene_id)
     try:
         gts = load_scene_gt(path)
         ref = gts[int(view_list[0])]
@@ -132,23 +135,25 @@ def _missed(scene_id: int, obj_id: int, T_gt: np.ndarray, info: ModelInfo) -> Ob
     return ObjectResult(int(scene_id), int(obj_id), info.names[obj_id], MISSED, T_gt, None)
 
 
-def check_objects_known(root: Path, scene_ids: Sequence[int], classes: Sequence[int], models: set[int]) -> None:
+def check_objects_known(
+    root: Path | DatasetLayout, scene_ids: Sequence[int], classes: Sequence[int], models: set[int]
+) -> None:
     """Refuse, in one message, scenes with objects the network or the models do not know.
 
     Raises:
         ValueError: naming the unknown obj_ids and a scene of each (the scenes' scene_gt.json).
     """
+    dataset = _opened(root)
+    root = dataset.root
     unknown: dict[int, int] = {}
     for scene_id in scene_ids:
         try:
-            gt = load_scene_gt(scene_dir(root, scene_id))
-        except (OSError, ValueError):
+            listed = dataset.object_ids(scene_id)
+        except (OSError, ValueError, KeyError, TypeError):
             continue  # an unreadable scene is reported as such by the evaluation
-        for entries in gt.values():
-            for entry in entries:
-                obj_id = int(entry.get("obj_id", 0))
-                if obj_id not in classes or obj_id not in models:
-                    unknown.setdefault(obj_id, scene_id)
+        for obj_id in listed:
+            if obj_id not in classes or obj_id not in models:
+                unknown.setdefault(obj_id, scene_id)
     if unknown:
         listed = ", ".join(f"{o} (scene {s})" for o, s in sorted(unknown.items()))
         raise ValueError(
@@ -159,7 +164,7 @@ def check_objects_known(root: Path, scene_ids: Sequence[int], classes: Sequence[
 
 def evaluate_scenes(
     model: torch.nn.Module,
-    root: Path,
+    root: Path | DatasetLayout,
     scene_ids: Sequence[int],
     methods: Sequence[str],
     view_counts: Sequence[int],
@@ -176,8 +181,8 @@ def evaluate_scenes(
 
     Args:
         model: the network serving every method.
-        root: dataset root.
-        scene_ids: scenes to evaluate (their folders under ``root``).
+        root: dataset root (any layout) or the opened dataset.
+        scene_ids: scenes to evaluate.
         methods: names from ``METHODS``.
         view_counts: view counts (each uses ``view_list_of(count)``).
         info: object tables (``model_info``).
@@ -208,7 +213,8 @@ def evaluate_scenes(
     ids = [int(s) for s in scene_ids]
     if not ids or len(set(ids)) != len(ids):
         raise ValueError(f"scene_ids must be a non-empty list of distinct ids, got {list(scene_ids)[:8]}")
-    root = Path(root)
+    dataset = _opened(root)
+    root = dataset.root
     notes = dict(notes or {})
     runs = {
         (m, v): {
@@ -225,7 +231,7 @@ def evaluate_scenes(
     failed_scenes = 0
     for scene_id in bar if bar is not None else ids:
         try:
-            scene = load_scene(scene_dir(root, scene_id), scene_id=scene_id, with_full_masks=False)
+            scene = dataset.load(scene_id, with_full_masks=False)
             too_few = [v for v in counts if v > scene.num_views]
             if too_few:
                 raise ValueError(f"scene has {scene.num_views} views, fewer than the view counts {too_few}")
@@ -237,7 +243,7 @@ def evaluate_scenes(
         except Exception as exc:  # noqa: BLE001 - any unreadable scene is reported, not fatal
             failed_scenes += 1
             for (m, v), run in runs.items():
-                objects, remark = _objects_from_files(root, scene_id, lists[v])
+                objects, remark = _objects_from_files(dataset, scene_id, lists[v])
                 if any(o not in info.names for o, _ in objects):
                     objects = [(o, T) for o, T in objects if o in info.names]
                     remark += "; objects of unknown ids are not counted"

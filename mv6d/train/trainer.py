@@ -44,9 +44,9 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from mv6d.data import format as fmt
 from mv6d.data.augment import AugmentConfig
 from mv6d.data.dataset import ConcatMultiViewDataset, LoaderConfig, MultiViewDataset, collate_multiview
+from mv6d.data.layouts import open_dataset
 from mv6d.data.models import load_object_models
 from mv6d.data.objects import ModelInfo, class_obj_ids, model_info, object_table
 from mv6d.data.views import ViewCountBatchSampler, training_view_lists
@@ -91,9 +91,21 @@ LABEL_IMAGE_STRIDE = 8
 METRICS_NAME = "metrics.jsonl"
 CONFIG_NAME = "config.json"
 
-RIG_VIEW_COUNTS: dict[str, str] = {"fixcam": "all", "wigglecam": "all", "movingcam": "every"}
-"""How a rig's view counts follow from its number of cameras V: ``"all"`` trains on V views only
-(FixCam, WiggleCam), ``"every"`` on every count 1..V (MovingCam, paper Sec. IV-C)."""
+RIG_VIEW_COUNTS: dict[str, str] = {
+    "fixcam": "all", "wigglecam": "all", "movingcam": "every",
+    "bop-pbr": "every", "bop-video": "every", "bop-multisensor": "all",
+}  # fmt: skip
+"""How a dataset's view counts follow from its number of cameras V: ``"all"`` trains on V views
+only (FixCam, WiggleCam, a multi-sensor rig), ``"every"`` on every count 1..min(V, MAX_VIEW_COUNT)
+(MovingCam, paper Sec. IV-C; the views of a PBR arrangement or a video)."""
+
+MAX_VIEW_COUNT = 4
+"""Largest default view count of an ``"every"`` dataset (MovingCam has 4 cameras; a PBR
+arrangement 25, of which a sample draws 1..4)."""
+
+MAX_VIEW_LISTS = 64
+"""More view lists per scene than this (every combination of many cameras) and training keeps one
+list per reference camera and view count, its other cameras drawn anew every epoch."""
 
 
 @dataclass(frozen=True)
@@ -101,7 +113,10 @@ class TrainConfig:
     """Everything a training run depends on; saved (resolved) in ``config.json`` and checkpoints."""
 
     data: Path = Path("data/mv-ycb-fixcam")
-    """Dataset root (``split.json``, ``dataset_info.json``, ``train/``, ``test/``)."""
+    """Dataset root of any layout (``mv6d.data.layouts``): an MV-YCB root (``split.json``,
+    ``dataset_info.json``, ``train/``, ``test/``) or a BOP root."""
+    layout: str | None = None
+    """The layout of ``data`` (``mv6d.data.layouts.LAYOUTS``); None recognises it."""
     extra_data: tuple[Path, ...] = ()
     """More dataset roots whose training scenes join ``data``'s (e.g. the same rig rendered with
     the other texture set, so that the network learns the objects rather than one look); each
@@ -232,37 +247,53 @@ continue the same run)."""
 # -- dataset facts ------------------------------------------------------------------------------
 
 
-def dataset_num_cameras(root: Path) -> int:
-    """Number of cameras of the dataset's scenes (read from its first scene's scene_camera.json)."""
-    root = Path(root)
-    split = fmt.load_split_json(root)
-    ids = split["train"] or split["test"]
+def dataset_num_cameras(root: Path, layout: str | None = None) -> int:
+    """Number of cameras (views) of the dataset's scenes, from its first scene."""
+    dataset = open_dataset(root, layout)
+    ids = dataset.scene_ids("train") or dataset.scene_ids("test")
     if not ids:
-        raise ValueError(f"dataset {root} has no scenes in its split.json")
-    return len(fmt.load_scene_camera(fmt.scene_dir(root, ids[0])))
+        raise ValueError(f"dataset {root} has no scenes ({dataset.describe()})")
+    return dataset.num_views(ids[0])
 
 
-def dataset_view_counts(root: Path) -> tuple[int, ...]:
-    """Training view counts of a dataset from the rig named in its ``dataset_info.json``.
+def dataset_view_counts(root: Path, layout: str | None = None) -> tuple[int, ...]:
+    """Training view counts of a dataset from its rig (``dataset_info.json``) or BOP layout.
 
-    FixCam and WiggleCam train on all their cameras at once, MovingCam on every count from 1 to
-    its number of cameras (paper Sec. IV-C).
+    FixCam, WiggleCam and a multi-sensor rig train on all their cameras at once, MovingCam, PBR
+    arrangements and videos on every count from 1 to their cameras (at most ``MAX_VIEW_COUNT``;
+    paper Sec. IV-C).
 
     Raises:
-        ValueError: no ``dataset_info.json``, or a rig this function does not know.
+        ValueError: an MV-YCB root without ``dataset_info.json``, or a rig this function does not know.
     """
-    root = Path(root)
-    info_path = root / "dataset_info.json"
-    if not info_path.is_file():
-        raise ValueError(f"{info_path} is missing: cannot tell the rig; give TrainConfig.view_counts explicitly")
-    rig = fmt.load_json(info_path).get("rig")
+    dataset = open_dataset(root, layout)
+    where = Path(root) / "dataset_info.json" if dataset.layout == "mv-ycb" else Path(root)
+    if dataset.layout == "mv-ycb" and not where.is_file():
+        raise ValueError(f"{where} is missing: cannot tell the rig; give TrainConfig.view_counts explicitly")
+    # a BOP root with several layouts (train_pbr/ and test/ videos) counts as its training layout
+    rig = dataset.rig if dataset.layout == "mv-ycb" else dataset.layout.split("+")[0]
     if rig not in RIG_VIEW_COUNTS:
         raise ValueError(
-            f"{info_path} names rig {rig!r}, expected one of {sorted(RIG_VIEW_COUNTS)}; "
+            f"{where} names rig {rig!r}, expected one of {sorted(RIG_VIEW_COUNTS)}; "
             "give TrainConfig.view_counts explicitly"
         )
-    cameras = dataset_num_cameras(root)
-    return (cameras,) if RIG_VIEW_COUNTS[rig] == "all" else tuple(range(1, cameras + 1))
+    cameras = dataset_num_cameras(root, layout)
+    return (cameras,) if RIG_VIEW_COUNTS[rig] == "all" else tuple(range(1, min(cameras, MAX_VIEW_COUNT) + 1))
+
+
+def view_lists_for(num_cameras: int, view_counts: Sequence[int]) -> tuple[dict[int, list[tuple[int, ...]]], bool]:
+    """The training view lists of a scene of ``num_cameras`` cameras, and whether their partner
+    cameras are to be drawn anew every epoch (``MultiViewDataset(redraw_partners=...)``): every
+    combination in all its rotations (the paper) while that is at most ``MAX_VIEW_LISTS`` lists,
+    else one list per reference camera and count."""
+    lists = {v: [] for v in sorted(view_counts)}
+    total = sum(math.comb(num_cameras, v) * v for v in view_counts if 1 <= v <= num_cameras)
+    if total <= MAX_VIEW_LISTS:
+        return training_view_lists(num_cameras, view_counts), False
+    training_view_lists(num_cameras, [min(view_counts)])  # the same validation
+    for v in lists:
+        lists[v] = [tuple((r + i) % num_cameras for i in range(v)) for r in range(num_cameras)]
+    return lists, True
 
 
 def resolve_config(cfg: TrainConfig) -> TrainConfig:
@@ -274,25 +305,18 @@ def resolve_config(cfg: TrainConfig) -> TrainConfig:
         ValueError: the data folder or its split.json is missing, or the rig is unknown.
     """
     data = Path(cfg.data)
-    if not data.is_dir():
-        raise ValueError(f"data folder {data} does not exist")
-    if not (data / "split.json").is_file():
-        raise ValueError(f"data folder {data} has no split.json: is it an MV-YCB dataset root?")
-    cameras = dataset_num_cameras(data)
+    dataset = open_dataset(data, cfg.layout)
+    cameras = dataset_num_cameras(data, cfg.layout)
     for extra in cfg.extra_data:
-        if not (Path(extra) / "split.json").is_file():
-            raise ValueError(f"extra data folder {extra} has no split.json: is it an MV-YCB dataset root?")
-        if dataset_num_cameras(Path(extra)) != cameras:
+        if dataset_num_cameras(Path(extra), cfg.layout) != cameras:
             raise ValueError(
-                f"extra data folder {extra} has {dataset_num_cameras(Path(extra))} cameras per scene, "
+                f"extra data folder {extra} has {dataset_num_cameras(Path(extra), cfg.layout)} cameras per scene, "
                 f"{data} has {cameras}: the datasets must share one rig"
             )
-    models_dir = cfg.models_dir
-    if models_dir is None and (data / "models" / "models_info.json").is_file():
-        models_dir = data / "models"
+    models_dir = cfg.models_dir if cfg.models_dir is not None else dataset.models_dir
     return dataclasses.replace(
         cfg,
-        view_counts=tuple(sorted(cfg.view_counts)) if cfg.view_counts is not None else dataset_view_counts(data),
+        view_counts=tuple(sorted(cfg.view_counts)) if cfg.view_counts is not None else dataset_view_counts(data, cfg.layout),
         points_per_view=cfg.points_per_view or model_config(cfg.model).points_per_view,
         cycle_steps=cfg.cycle_steps if cfg.cycle_steps is not None else max(2, cfg.steps // 3),
         models_dir=None if models_dir is None else Path(models_dir),
@@ -352,7 +376,7 @@ def evaluate(
     )
     results: dict[int, list[ObjectResult]] = {}
     for scene_id, view_list in dataset.items:
-        scene = fmt.load_scene(fmt.scene_dir(dataset.root, scene_id), scene_id=scene_id, with_full_masks=False)
+        scene = dataset.layout.load(scene_id, with_full_masks=False)
         run = run_scene(model, scene, view_list, info, settings, autocast=autocast)
         if run.results:
             results.setdefault(len(view_list), []).extend(run.results)
@@ -526,8 +550,8 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
             )
 
     # data: training items, this rank's share of the batches, evaluation items
-    num_cameras = dataset_num_cameras(cfg.data)
-    view_lists = training_view_lists(num_cameras, cfg.view_counts)
+    num_cameras = dataset_num_cameras(cfg.data, cfg.layout)
+    view_lists, redraw = view_lists_for(num_cameras, cfg.view_counts)
     loader_cfg = LoaderConfig(
         points_per_view=cfg.points_per_view, class_obj_ids=model_cfg.classes,
         augment=AugmentConfig() if cfg.augment else None, seed=cfg.seed,
@@ -535,8 +559,9 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
     )  # fmt: skip
     # Each extra root draws with its own seed: its scene ids repeat the first root's.
     train_set = ConcatMultiViewDataset([
-        MultiViewDataset(root, "train", models, view_lists, dataclasses.replace(loader_cfg, seed=cfg.seed + i),
-                         cameras=cfg.camera_poses)
+        MultiViewDataset(open_dataset(root, cfg.layout), "train", models, view_lists,
+                         dataclasses.replace(loader_cfg, seed=cfg.seed + i), cameras=cfg.camera_poses,
+                         redraw_partners=redraw)
         for i, root in enumerate((cfg.data, *cfg.extra_data))
     ])  # fmt: skip
     sampler = ViewCountBatchSampler(
@@ -545,10 +570,10 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
     )  # fmt: skip
     steps_per_epoch = len(sampler)
     eval_set = None
-    eval_ids = fmt.load_split_json(cfg.data)[cfg.eval_split][: cfg.eval_scenes]
+    eval_ids = open_dataset(cfg.data, cfg.layout).scene_ids(cfg.eval_split)[: cfg.eval_scenes]
     if dist.is_main and cfg.eval_every > 0 and eval_ids and not cfg.image_only:
         eval_set = MultiViewDataset(
-            cfg.data, cfg.eval_split, models, [lists[0] for lists in view_lists.values()],
+            open_dataset(cfg.data, cfg.layout), cfg.eval_split, models, [lists[0] for lists in view_lists.values()],
             dataclasses.replace(loader_cfg, augment=None, label_image_stride=0), scene_ids=eval_ids,
             cameras=cfg.camera_poses,
         )  # fmt: skip

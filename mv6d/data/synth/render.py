@@ -157,9 +157,12 @@ def offscreen_renderer(width: int, height: int) -> pyrender.OffscreenRenderer:
 
 
 def _delete_shared_contexts() -> None:
-    """At exit, while PyOpenGL still imports (its own finaliser at shutdown prints errors)."""
-    while _SHARED_CONTEXTS:
+    """At exit, while PyOpenGL still imports (its own finaliser at shutdown prints errors).
+    Deleting the first context terminates the shared EGL display, so the others of a process
+    that rendered several image sizes are dropped with it (the process is ending)."""
+    if _SHARED_CONTEXTS:
         _SHARED_CONTEXTS.popitem()[1].delete()
+        _SHARED_CONTEXTS.clear()
 
 
 class SceneRenderer:

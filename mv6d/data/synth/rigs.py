@@ -25,6 +25,8 @@ __all__ = [
     "FixCamRig",
     "WiggleCamRig",
     "MovingCamRig",
+    "SphereRig",
+    "OrbitRig",
     "Rig",
     "CameraSet",
     "RIGS",
@@ -133,21 +135,73 @@ class MovingCamRig:
             raise ValueError(f"MovingCamRig.sigma_target_m must be a finite number >= 0, got {self.sigma_target_m}")
 
 
-Rig = Union[FixCamRig, WiggleCamRig, MovingCamRig]
+@dataclass(frozen=True)
+class SphereRig:
+    """Cameras drawn independently on the upper hemisphere around the bowl (as BlenderProc
+    samples the 25 cameras of a ``train_pbr`` object arrangement): azimuth uniform in
+    ``[0, 360)`` degrees, distance and elevation uniform in their ranges, look-at jittered."""
+
+    num_views: int = 25
+    distance_range_m: tuple[float, float] = (0.55, 0.90)
+    elevation_range_deg: tuple[float, float] = (25.0, 70.0)
+    target_m: tuple[float, float, float] = (0.0, 0.0, 0.04)
+    sigma_target_m: float = 0.02
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.num_views, int) and self.num_views >= 1):
+            raise ValueError(f"SphereRig.num_views must be a positive int, got {self.num_views!r}")
+        lo, hi = self.elevation_range_deg
+        if not 0.0 < lo <= hi < 90.0 or not 0 < self.distance_range_m[0] <= self.distance_range_m[1]:
+            raise ValueError(f"SphereRig ranges must be increasing, positive and below 90 deg, got {self}")
+        _check_point(self.target_m, "SphereRig.target_m")
+
+
+@dataclass(frozen=True)
+class OrbitRig:
+    """One camera filming the bowl while it moves (a BOP video scene such as YCB-V's): frame
+    ``i`` of ``num_views`` lies at azimuth ``a0 + sweep_deg * i / num_views`` (``a0`` random per
+    scene), its elevation swinging once between the two ends of ``elevation_range_deg``."""
+
+    num_views: int = 60
+    distance_m: float = 0.75
+    sweep_deg: float = 300.0
+    elevation_range_deg: tuple[float, float] = (30.0, 60.0)
+    target_m: tuple[float, float, float] = (0.0, 0.0, 0.04)
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.num_views, int) and self.num_views >= 1):
+            raise ValueError(f"OrbitRig.num_views must be a positive int, got {self.num_views!r}")
+        lo, hi = self.elevation_range_deg
+        if not 0.0 < lo <= hi < 90.0 or not self.distance_m > 0:
+            raise ValueError(f"OrbitRig needs distance_m > 0 and 0 < elevations < 90, got {self}")
+        _check_point(self.target_m, "OrbitRig.target_m")
+
+
+Rig = Union[FixCamRig, WiggleCamRig, MovingCamRig, SphereRig, OrbitRig]
 
 RIGS: dict[str, Rig] = {
     "fixcam": FixCamRig(),
     "wigglecam": WiggleCamRig(),
     "movingcam": MovingCamRig(),
+    "pbr": SphereRig(),
+    "video": OrbitRig(),
+    "multisensor": FixCamRig(num_views=2, azimuth_offset_deg=30.0),
 }
-"""The three MV-YCB rigs by dataset name."""
+"""The three MV-YCB rigs by dataset name, and the rigs of the BOP layout fixtures
+(``mv6d generate --layout``): 25 cameras per arrangement, a 60-frame video, a 2-sensor rig."""
 
-SCENE_FAMILY: dict[str, str] = {"fixcam": "fixcam", "wigglecam": "fixcam", "movingcam": "movingcam"}
+SCENE_FAMILY: dict[str, str] = {
+    "fixcam": "fixcam", "wigglecam": "fixcam", "movingcam": "movingcam",
+    "pbr": "pbr", "video": "video", "multisensor": "multisensor",
+}  # fmt: skip
 """Which rig's object layouts and environments a rig uses: WiggleCam reuses the FixCam scenes
-(the paper: "we use the same scenes and cameras as in MV-YCB FixCam"), MovingCam has its own."""
+(the paper: "we use the same scenes and cameras as in MV-YCB FixCam"), the others have their own."""
 
 # Fixed seeds (never Python's salted hash()) so scene N is the same on every machine.
-_RIG_SEEDS: dict[str, int] = {"fixcam": 0x4D56_0001, "wigglecam": 0x4D56_0002, "movingcam": 0x4D56_0003}
+_RIG_SEEDS: dict[str, int] = {
+    "fixcam": 0x4D56_0001, "wigglecam": 0x4D56_0002, "movingcam": 0x4D56_0003,
+    "pbr": 0x4D56_0004, "video": 0x4D56_0005, "multisensor": 0x4D56_0006,
+}  # fmt: skip
 
 STREAMS: tuple[str, ...] = ("physics", "environment", "cameras", "depth_noise")
 """Independent random streams of one scene. "physics" and "environment" follow ``SCENE_FAMILY``;
@@ -242,4 +296,26 @@ def sample_cameras(rig: Rig, rng: np.random.Generator) -> CameraSet:
             poses.append(look_at(eye, jittered, (0.0, 0.0, 1.0)))
         true = np.stack(poses)
         return CameraSet(true, true.copy())
-    raise ValueError(f"rig must be a FixCamRig, WiggleCamRig or MovingCamRig, got {type(rig).__name__}")
+    if isinstance(rig, SphereRig):
+        target = np.asarray(rig.target_m, dtype=np.float64)
+        poses = []
+        for _ in range(rig.num_views):
+            azimuth = rng.uniform(0.0, 2 * math.pi)
+            elevation = math.radians(rng.uniform(*rig.elevation_range_deg))
+            eye = _orbit_pose(target, rng.uniform(*rig.distance_range_m), azimuth, elevation)[:3, 3]
+            poses.append(look_at(eye, target + rng.normal(0.0, rig.sigma_target_m, size=3), (0.0, 0.0, 1.0)))
+        true = np.stack(poses)
+        return CameraSet(true, true.copy())
+    if isinstance(rig, OrbitRig):
+        target = np.asarray(rig.target_m, dtype=np.float64)
+        start = rng.uniform(0.0, 2 * math.pi)
+        lo, hi = rig.elevation_range_deg
+        phase = np.arange(rig.num_views) / rig.num_views
+        poses = [
+            _orbit_pose(target, rig.distance_m, start + math.radians(rig.sweep_deg) * f,
+                        math.radians(lo + (hi - lo) * 0.5 * (1 - math.cos(2 * math.pi * f))))
+            for f in phase
+        ]  # fmt: skip
+        true = np.stack(poses)
+        return CameraSet(true, true.copy())
+    raise ValueError(f"rig must be one of the rig classes of {__name__}, got {type(rig).__name__}")
