@@ -535,7 +535,7 @@ def test_bad_arguments_are_rejected(data):
         _dataset(root, ALL_POINTS, view_lists=[(0, 0)])
     with pytest.raises(ValueError, match="other split"):
         _dataset(root, ALL_POINTS, scene_ids=[9])
-    with pytest.raises(ValueError, match="no folder"):
+    with pytest.raises(ValueError, match=r"scene_ids \[3\] are not scenes of .*: 2 train and 1 test scenes"):
         _dataset(root, ALL_POINTS, scene_ids=[3])
     with pytest.raises(ValueError, match="split must be"):
         _dataset(root, ALL_POINTS, split="val")

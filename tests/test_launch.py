@@ -49,7 +49,8 @@ def test_bad_checkpoint_and_empty_dataset(tmp_path):
     assert out.returncode == 2 and "bad checkpoint" in out.stderr and "Traceback" not in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
     out = _launch("--data", str(tmp_path / "empty"))
-    assert out.returncode == 2 and "holds no complete scene" in out.stderr
+    assert out.returncode == 2 and "is not a dataset root: no split.json" in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
 
 
 def test_cache_dir_precedence(monkeypatch, tmp_path):

@@ -261,7 +261,7 @@ def test_config_errors(tmp_path):
         TrainConfig(camera_poses="noisy")
     with pytest.raises(ValueError, match=r"data folder .*nowhere does not exist"):
         resolve_config(TrainConfig(data=tmp_path / "nowhere"))
-    with pytest.raises(ValueError, match="has no split.json"):
+    with pytest.raises(ValueError, match="is not a dataset root: no split.json"):
         resolve_config(TrainConfig(data=tmp_path))
 
 
@@ -377,7 +377,7 @@ def test_extra_data_joins_the_training_set(three_view_data, tmp_path, tiny_prese
     (scene / "scene_camera.json").write_text(json.dumps(dict(list(cameras.items())[:2])))
     with pytest.raises(ValueError, match=r"extra data folder .*other has 2 cameras per scene, .* has 3"):
         resolve_config(dataclasses.replace(cfg, extra_data=(other,)))
-    with pytest.raises(ValueError, match="extra data folder .*nowhere has no split.json"):
+    with pytest.raises(ValueError, match="extra data folder .*nowhere does not exist"):
         resolve_config(dataclasses.replace(cfg, extra_data=(tmp_path / "nowhere",)))
 
 
@@ -620,3 +620,26 @@ def test_bf16_autocast_trains_on_the_cpu(three_view_data, tmp_path, tiny_presets
     assert [r["step"] for r in _metrics(base.out)] == [1, 2, 3, 4, 5]
     with pytest.raises(ValueError, match="amp='fp16' needs CUDA; on the CPU use 'bf16'"):
         train(dataclasses.replace(base, out=tmp_path / "fp16", amp="fp16", device="cpu"))
+
+
+def test_many_camera_scenes_draw_their_partner_views_every_epoch(tmp_path):
+    from mv6d.train.trainer import view_lists_for
+
+    lists, redraw = view_lists_for(3, (1, 2, 3))  # MovingCam-like: every combination, as the paper
+    assert not redraw and sum(len(v) for v in lists.values()) == 3 + 6 + 3
+    lists, redraw = view_lists_for(25, (1, 2, 3, 4))  # a PBR arrangement: one list per reference camera
+    assert redraw and {v: len(ls) for v, ls in lists.items()} == {1: 25, 2: 25, 3: 25, 4: 25}
+    assert [ls[0][0] for ls in lists.values()] == [0, 0, 0, 0] and lists[3][24] == (24, 0, 1)
+
+    data = write_tiny_pbr(tmp_path / "pbr", arrangements=1)
+    models = load_object_models(data / "models")
+    loader = LoaderConfig(points_per_view=64, seed=0, class_obj_ids=(1, 2, 5))
+    dataset = MultiViewDataset(data, "train", models, {3: [(4, 5, 6)]}, loader, redraw_partners=True)
+    drawn = []
+    for epoch in range(4):
+        dataset.set_epoch(epoch)
+        drawn.append(dataset[0].view_list)
+    assert all(v[0] == 4 and len(set(v)) == 3 for v in drawn)  # the reference stays
+    assert len(set(drawn)) > 1  # the partners change with the epoch
+    dataset.set_epoch(1)
+    assert dataset[0].view_list == drawn[1]  # and are the same for the same epoch

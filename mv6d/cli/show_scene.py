@@ -3,25 +3,38 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 
-def show_scene(dataset: Path, /, scene: int = 0, out: Path = Path("sheet.png")) -> int:
+def show_scene(
+    dataset: Path,
+    /,
+    scene: int = 0,
+    out: Path = Path("sheet.png"),
+    layout: Literal["mv-ycb", "bop-pbr", "bop-video", "bop-multisensor"] | None = None,
+) -> int:
     """Write a contact sheet of a scene: each view's RGB, depth colour-mapped, masks with names.
 
     Args:
-        dataset: Dataset root (the --out folder of ``mv6d generate``).
+        dataset: Dataset root: the --out folder of ``mv6d generate``, or a BOP root.
         scene: Scene id.
         out: PNG file to write.
+        layout: The layout of the dataset (mv6d/data/layouts.py); default: recognised.
     """
     from mv6d.data.contact_sheet import save_contact_sheet
-    from mv6d.data.format import load_scene, scene_dir
-    from mv6d.data.models import YCB_OBJECTS
+    from mv6d.data.layouts import open_dataset
+    from mv6d.data.models import load_object_models
 
-    path = scene_dir(dataset, scene)
-    if not path.is_dir():
-        raise SystemExit(f"mv6d show-scene: scene {scene} not found (looked for {path})")
-    record = load_scene(path)
-    names = {i + 1: name for i, name in enumerate(YCB_OBJECTS)}
+    try:
+        data = open_dataset(dataset, layout)
+        print(f"{dataset}: {data.describe()}")
+        if scene not in data.scene_ids("all"):
+            ids = data.scene_ids("all")
+            raise ValueError(f"scene {scene} not found: {dataset} holds {len(ids)} scenes, ids {ids[0]}..{ids[-1]}")
+        record = data.load(scene)
+        names = {m.obj_id: m.name for m in load_object_models(data.models_dir)}
+    except ValueError as exc:
+        raise SystemExit(f"mv6d show-scene: {exc}") from None
     save_contact_sheet(record, names, out, title=f"{Path(dataset).name}: scene {scene}")
     print(f"wrote {out}")
     return 0

@@ -250,8 +250,8 @@ class BopLayout(DatasetLayout):
             found.append(f"{split_dir.name}/ ({split}): {len(self._scenes) - before} {kind[4:]} scenes")
         if not self._scenes:
             raise ValueError(
-                f"{self.root}: found no BOP scenes (folders NNNNNN/ with scene_camera.json and scene_gt.json "
-                "in train*/, test*/ or val*/ folders)"
+                f"{self.root} is not a dataset root: no split.json (MV-YCB, `mv6d generate`) and found no BOP "
+                "scenes (folders NNNNNN/ with scene_camera.json and scene_gt.json in train*/, test*/ or val*/ folders)"
             )
         kinds = sorted({s.kind for s in self._scenes.values()})
         self.layout = kinds[0] if len(kinds) == 1 else "+".join(kinds)

@@ -308,6 +308,8 @@ def resolve_config(cfg: TrainConfig) -> TrainConfig:
     dataset = open_dataset(data, cfg.layout)
     cameras = dataset_num_cameras(data, cfg.layout)
     for extra in cfg.extra_data:
+        if not Path(extra).is_dir():
+            raise ValueError(f"extra data folder {extra} does not exist")
         if dataset_num_cameras(Path(extra), cfg.layout) != cameras:
             raise ValueError(
                 f"extra data folder {extra} has {dataset_num_cameras(Path(extra), cfg.layout)} cameras per scene, "

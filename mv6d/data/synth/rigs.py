@@ -318,4 +318,6 @@ def sample_cameras(rig: Rig, rng: np.random.Generator) -> CameraSet:
         ]  # fmt: skip
         true = np.stack(poses)
         return CameraSet(true, true.copy())
-    raise ValueError(f"rig must be one of the rig classes of {__name__}, got {type(rig).__name__}")
+    raise ValueError(
+        f"rig must be a FixCamRig, WiggleCamRig, MovingCamRig, SphereRig or OrbitRig, got {type(rig).__name__}"
+    )
