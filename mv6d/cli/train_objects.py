@@ -75,8 +75,8 @@ def train_objects(
     import numpy as np
     import torch
 
-    from mv6d.data.format import load_split_json
-    from mv6d.data.models import dataset_models_dir, load_object_models
+    from mv6d.data.layouts import open_dataset
+    from mv6d.data.models import load_object_models
     from mv6d.model.config import ObjectNetConfig
     from mv6d.model.object_keypoints import ObjectKeypointNet
     from mv6d.train.checkpoint import CheckpointError, attach_object_net, load_model
@@ -96,7 +96,8 @@ def train_objects(
         train_cfg = ObjectTrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, amp=amp)
         jitter = CropJitter(keep_min=keep_min, leak_max=leak_max, cut_prob=cut_prob)
         roots = (Path(data), *(Path(p) for p in extra_data))
-        splits = [load_split_json(root) for root in roots]
+        opened = [open_dataset(root) for root in roots]
+        splits = [{s: d.scene_ids(s) for s in ("train", "test")} for d in opened]
         for root, root_split in zip(roots, splits):
             if not root_split["train"]:
                 raise ValueError(f"{root} has no training scenes")
@@ -110,7 +111,7 @@ def train_objects(
     if threads is not None:
         torch.set_num_threads(threads)
     torch.manual_seed(seed)
-    obj_models = load_object_models(models if models is not None else dataset_models_dir(data))
+    obj_models = load_object_models(models if models is not None else opened[0].models_dir)
     unknown = sorted(set(cfg.classes) - {m.obj_id for m in obj_models})
     if unknown:
         raise SystemExit(f"mv6d train-objects: the models lack obj_ids {unknown} of the network's classes {cfg.classes}")

@@ -35,7 +35,7 @@ from tqdm import tqdm
 from mv6d.data.augment import AugmentConfig
 from mv6d.data.dataset import LoaderConfig, MultiViewDataset
 from mv6d.data.objects import CLASS_OBJ_IDS
-from mv6d.data.format import load_scene_camera, scene_dir
+from mv6d.data.layouts import open_dataset
 from mv6d.data.models import ObjectModel
 from mv6d.model.object_keypoints import ObjectKeypointNet, refine_keypoints, to_pose_frame
 from mv6d.geometry.se3 import rotation_angle_rad
@@ -125,7 +125,7 @@ def crop_dataset(
     """The samples whose ground-truth crops train (``split="train"``, RGB augmented) or test the
     object network: :func:`crop_view_lists` of every scene, ``points_per_view`` and ``classes``
     as the network's."""
-    num_cameras = len(load_scene_camera(scene_dir(data, scene_ids[0])))
+    num_cameras = open_dataset(data).num_views(scene_ids[0])
     loader = LoaderConfig(
         points_per_view=points_per_view, augment=AugmentConfig() if split == "train" else None, seed=seed,
         class_obj_ids=tuple(classes),
