@@ -227,3 +227,33 @@ def test_to_plain_and_argument_errors(tmp_path, batch):
         save_checkpoint(tmp_path / "x.pt", model, None, None, -1, 0, CFG)
     with pytest.raises(ValueError, match="model_cfg must be a ModelConfig"):
         save_checkpoint(tmp_path / "x.pt", model, None, None, 0, 0, CFG.to_dict())
+
+
+def test_the_inference_budget_is_a_setting_of_the_checkpoint(tmp_path, batch):
+    import subprocess
+    import sys
+
+    from mv6d.data.objects import model_info
+    from mv6d.train.checkpoint import set_inference_points
+    from workbench.pipeline import ScenePipeline
+
+    model, opt, sched = _trained(batch, steps=1)
+    path = save_checkpoint(tmp_path / "latest.pt", model, opt, sched, 1, 0, CFG)
+    assert load_model(path)[1].inference_points == CFG.points_per_view  # default: the training budget
+    before = load_checkpoint(path)
+    script = [sys.executable, "scripts/set_inference_points.py", str(path), "--points", "96"]
+    done = subprocess.run(script, capture_output=True, text=True, check=True)
+    assert "96 points per view at inference" in done.stdout
+    loaded, cfg = load_model(path, expected_cfg=CFG)  # still the same network for --init-from / --resume
+    assert cfg.inference_points == 96 and cfg.points_per_view == CFG.points_per_view
+    after = load_checkpoint(path)
+    assert after["step"] == before["step"] and all(torch.equal(after["model"][k], v) for k, v in before["model"].items())
+    from mv6d.data.models import load_object_models
+
+    info = model_info(load_object_models())
+    assert ScenePipeline(loaded, info).loader_cfg.points_per_view == 96  # the workbench runs with it
+    with pytest.raises(CheckpointError, match="inference_points_per_view must be an int >= 1"):
+        set_inference_points(path, 0)
+    assert load_model(path)[1].inference_points == 96  # nothing written by the refused change
+    set_inference_points(path, None)
+    assert load_model(path)[1].inference_points == CFG.points_per_view

@@ -290,7 +290,7 @@ def default_panels(
                 f"{source.root} holds no complete test scene (ids with id % 10 == 9): "
                 f"generate some with `mv6d generate --rig {source.rig or 'movingcam'} --scenes 9,19 --out {source.root}`"
             )
-        loader = LoaderConfig(points_per_view=int(getattr(model.cfg, "points_per_view", 1024)), class_obj_ids=model.cfg.classes)
+        loader = LoaderConfig(points_per_view=int(model.cfg.inference_points), class_obj_ids=model.cfg.classes)
         settings = MethodSettings(RunSettings(loader, cameras))
         cache = eval_dir / f"{source.root.name}_test_{num_views}views.json"
         return cached_split_eval(

@@ -62,7 +62,8 @@ class ScenePipeline:
         if camera_poses not in CAMERA_SOURCES:
             raise ValueError(f"camera_poses must be 'true' or 'nominal', got {camera_poses!r}")
         if points_per_view is None:
-            points_per_view = int(getattr(getattr(model, "cfg", None), "points_per_view", 1024))
+            cfg = getattr(model, "cfg", None)
+            points_per_view = int(getattr(cfg, "inference_points", getattr(cfg, "points_per_view", 1024)))
         self.model = model.eval()
         self.info = info
         self.inference_cfg = inference_cfg

@@ -72,7 +72,8 @@ def eval_checkpoint(
             classes of PoseCNN / PVN3D: 024_bowl, 036_wood_block, 051_large_clamp,
             052_extra_large_clamp, 061_foam_brick, by name or YCB-V id), or obj_ids such as 13,16.
             The JSON and the tables name the rule.
-        points_per_view: Points drawn per view; default: the checkpoint's.
+        points_per_view: Points drawn per view; default: the checkpoint's inference setting
+            (``ModelConfig.inference_points``: its own, else the points it was trained with).
         device: cpu, cuda or cuda:N.
         threads: torch CPU threads (default: torch's choice).
         object_net_passes: Passes of the object keypoint network over each object, each
@@ -149,7 +150,7 @@ def eval_checkpoint(
     except ValueError as exc:
         raise SystemExit(f"mv6d eval: {exc}") from None
     run_settings = RunSettings(
-        loader=LoaderConfig(points_per_view=points_per_view or cfg.points_per_view, class_obj_ids=cfg.classes),
+        loader=LoaderConfig(points_per_view=points_per_view or cfg.inference_points, class_obj_ids=cfg.classes),
         cameras=cameras,
         noise=CameraPoseNoise(sigma_t_m=camera_noise_mm / 1000.0),
         inference=inference_cfg,

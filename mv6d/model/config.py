@@ -25,6 +25,7 @@ __all__ = [
     "ObjectNetConfig",
     "ADD_ON_FIELDS",
     "TRAINING_AID_FIELDS",
+    "INFERENCE_FIELDS",
     "ModelConfig",
     "MODEL_PRESETS",
     "model_config",
@@ -112,6 +113,10 @@ TRAINING_AID_FIELDS: tuple[str, ...] = ("image_seg_head",)
 """Fields of :class:`ModelConfig` of parts that only training reads (inference ignores them),
 so a preset's network with or without them is still that preset's network."""
 
+INFERENCE_FIELDS: tuple[str, ...] = ("inference_points_per_view",)
+"""Fields of :class:`ModelConfig` that set how a checkpoint is run, not the network: comparisons
+of a checkpoint with its preset (``--init-from``, ``--resume``) ignore them."""
+
 
 @dataclass(frozen=True)
 class ModelConfig:
@@ -131,6 +136,10 @@ class ModelConfig:
     points_per_view: int = 12288
     """Points the data loader should draw per view (not used by the network, which takes any
     number of points; the radii below are tuned for this density)."""
+    inference_points_per_view: int | None = None
+    """Points per view drawn at inference (``mv6d eval``, ``launch.py``, the workbench) when the
+    caller gives none; None: ``points_per_view``. A setting stored with the checkpoint
+    (``scripts/set_inference_points.py``): e.g. 2,048 for a ``cpu`` network trained on 1,024."""
     image_scale: float = 1.0
     """Images are resized by this factor before the CNN; ``pixel_uv`` (full resolution) is
     scaled to the feature map accordingly."""
@@ -220,6 +229,10 @@ class ModelConfig:
         ):
             if not _positive_int(getattr(self, name)):
                 raise ValueError(f"ModelConfig.{name} must be an int >= 1, got {getattr(self, name)!r}")
+        if self.inference_points_per_view is not None and not _positive_int(self.inference_points_per_view):
+            raise ValueError(
+                f"ModelConfig.inference_points_per_view must be an int >= 1 or None, got {self.inference_points_per_view!r}"
+            )
         if self.num_classes < 2:
             raise ValueError(
                 f"ModelConfig.num_classes must be >= 2 (background + objects), got {self.num_classes}"
@@ -292,6 +305,11 @@ class ModelConfig:
             + 2 * self.fusion_point_width
             + self.fusion_global_widths[-1]
         )
+
+    @property
+    def inference_points(self) -> int:
+        """Points per view at inference: ``inference_points_per_view``, else ``points_per_view``."""
+        return self.inference_points_per_view or self.points_per_view
 
     @property
     def classes(self) -> tuple[int, ...]:

@@ -28,7 +28,7 @@ import torch
 from torch import nn
 
 from mv6d.io import write_atomic
-from mv6d.model.config import ADD_ON_FIELDS, TRAINING_AID_FIELDS, ModelConfig, ObjectNetConfig, model_config_from_dict
+from mv6d.model.config import ADD_ON_FIELDS, INFERENCE_FIELDS, TRAINING_AID_FIELDS, ModelConfig, ObjectNetConfig, model_config_from_dict
 from mv6d.model.network import MV6DNet
 
 __all__ = [
@@ -45,6 +45,7 @@ __all__ = [
     "attach_object_net",
     "config_differences",
     "load_model",
+    "set_inference_points",
     "stored_object_table",
 ]
 
@@ -327,7 +328,7 @@ def load_model(
     if expected_cfg is not None:
         if not isinstance(expected_cfg, ModelConfig):
             raise ValueError(f"expected_cfg must be a ModelConfig or None, got {type(expected_cfg).__name__}")
-        ignored = (*ADD_ON_FIELDS, *TRAINING_AID_FIELDS)
+        ignored = (*ADD_ON_FIELDS, *TRAINING_AID_FIELDS, *INFERENCE_FIELDS)
         differing = [n for n in config_differences(cfg, expected_cfg) if n not in ignored]
         if differing:
             detail = "; ".join(
@@ -357,3 +358,18 @@ def stored_object_table(path: Path | str) -> dict[str, Any] | None:
     stored (the 11 MV-YCB objects are implied)."""
     table = (load_checkpoint(path).get("extra") or {}).get("objects")
     return dict(table) if isinstance(table, Mapping) else None
+
+
+def set_inference_points(path: Path | str, points_per_view: int | None, out: Path | str | None = None) -> Path:
+    """Store the points per view a checkpoint is run with at inference
+    (``ModelConfig.inference_points_per_view``; None: the points it was trained with) and write
+    it to ``out`` (default: in place, atomically). Weights and training state are kept."""
+    data = load_checkpoint(path)
+    values = dict(data["model_config"])
+    values["inference_points_per_view"] = points_per_view
+    try:
+        model_config_from_dict(values)  # validated before anything is written
+    except ValueError as exc:
+        raise CheckpointError(f"checkpoint {path}: {exc}") from exc
+    data["model_config"] = values
+    return _write_atomically(Path(out if out is not None else path), data)

@@ -53,7 +53,7 @@ from mv6d.data.views import ViewCountBatchSampler, training_view_lists
 from mv6d.pose.voting import InferenceConfig
 from mv6d.io import write_json_atomic, write_text_atomic
 from mv6d.metrics import AccuracyReport, ObjectResult, summarize
-from mv6d.model.config import ADD_ON_FIELDS, MODEL_PRESETS, ModelConfig, model_config, model_config_from_dict
+from mv6d.model.config import ADD_ON_FIELDS, INFERENCE_FIELDS, MODEL_PRESETS, ModelConfig, model_config, model_config_from_dict
 from mv6d.model.network import MV6DNet
 from mv6d.pipeline import RunSettings, run_scene
 from mv6d.train import distributed as dist_utils
@@ -544,7 +544,10 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
         model_cfg = dataclasses.replace(model_cfg, image_seg_head=True)
     if ckpt is not None:
         _check_resumable(ckpt["train_config"] or {}, cfg, ckpt_path)
-        differing = config_differences(model_config_from_dict(ckpt["model_config"]), model_cfg)
+        differing = [
+            n for n in config_differences(model_config_from_dict(ckpt["model_config"]), model_cfg)
+            if n not in INFERENCE_FIELDS
+        ]  # fmt: skip
         if differing:
             raise ValueError(
                 f"cannot resume {ckpt_path}: preset {cfg.model!r} now differs from the stored model "
