@@ -211,3 +211,29 @@ def test_texture_sets_are_not_mixed_and_bad_names_are_refused(fixcam_root, tmp_p
         gen.render_models_dir(textures="shiny")
     with pytest.raises(ValueError, match="not both"):
         gen.render_models_dir(tmp_path, textures="real")
+
+
+def test_any_bop_object_set_is_rendered_with_its_own_ids(tmp_path, capsys):
+    """An unnamed BOP models folder of more than 11 objects with ids of its own."""
+    import json
+    import shutil
+
+    from mv6d.cli.generate import generate
+    from mv6d.data.layouts import open_dataset
+
+    source = Path(__file__).resolve().parents[1] / "assets" / "models"
+    info = json.loads((source / "models_info.json").read_text())
+    models = tmp_path / "models"
+    models.mkdir()
+    table = {}
+    for i, key in enumerate(sorted(info, key=int) + ["1"]):  # 12 objects: the 11 and a second can
+        entry = {k: v for k, v in info[key].items() if k != "name"}
+        table[str(100 + i)] = entry
+        shutil.copyfile(source / f"obj_{int(key):06d}.ply", models / f"obj_{100 + i:06d}.ply")
+    (models / "models_info.json").write_text(json.dumps(table))
+    assert generate(rig="fixcam", scenes="0", out=tmp_path / "data", workers=1, models=models) == 0
+    printed = capsys.readouterr().out
+    assert "111 obj_000111" in printed  # each object by its own id and BOP name
+    record = open_dataset(tmp_path / "data").load(0)
+    assert sorted(record.obj_ids.tolist()) == list(range(100, 112))
+    assert (tmp_path / "data" / "models" / "obj_000111.ply").is_file()

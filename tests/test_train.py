@@ -598,8 +598,10 @@ def test_overfits_two_scenes(tmp_path, tiny_presets, monkeypatch, capsys):
     with pytest.raises(SystemExit, match=r"trained on objects the models lack: obj_id 13 \(obj_000013\), 16"):
         eval_checkpoint(cfg.out / CHECKPOINT_NAME, other, split="train", views="1", progress=False)
     write_models(other / "models", OVERFIT_SHAPES + TINY_SHAPES, only_shapes=True)
+    refused = tmp_path / "refused.json"
     with pytest.raises(SystemExit, match=r"objects the checkpoint or the models do not know: obj_id 1 \(scene 0\), 2 \(scene 0\), 5 \(scene 0\); the checkpoint's classes are \(13, 16, 21\)"):
-        eval_checkpoint(cfg.out / CHECKPOINT_NAME, other, split="train", views="1", progress=False)
+        eval_checkpoint(cfg.out / CHECKPOINT_NAME, other, split="train", views="1", json=refused, progress=False)
+    assert not refused.exists()  # nothing written
 
 
 def test_bf16_autocast_trains_on_the_cpu(three_view_data, tmp_path, tiny_presets):
