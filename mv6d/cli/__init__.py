@@ -17,6 +17,7 @@ from typing import Callable
 
 import tyro
 
+from mv6d.cli.calibrate import calibrate
 from mv6d.cli.compare import compare
 from mv6d.cli.doctor import doctor
 from mv6d.cli.eval import eval_checkpoint
@@ -27,6 +28,7 @@ from mv6d.cli.train import train
 from mv6d.cli.train_objects import train_objects
 
 SUBCOMMANDS: dict[str, Callable[..., object]] = {
+    "calibrate": calibrate,
     "compare": compare,
     "doctor": doctor,
     "eval": eval_checkpoint,
