@@ -22,7 +22,8 @@ system-deps:
 $(VENV)/.installed: pyproject.toml Makefile
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q $(TORCH_SPEC)
-	$(PY) -m pip install -q -e ".[test]"
+	@# realsense: pyrealsense2, on Linux x86-64 only (the extra's marker skips it elsewhere).
+	$(PY) -m pip install -q -e ".[test,realsense]"
 	@# pyrender pins PyOpenGL 3.1.0, which breaks offscreen rendering with numpy 2; a second
 	@# command overrides it (one command would make pip backtrack to ancient releases).
 	$(PY) -m pip install -q "PyOpenGL==3.1.10"

@@ -23,6 +23,7 @@ from mv6d.cli.doctor import doctor
 from mv6d.cli.eval import eval_checkpoint
 from mv6d.cli.generate import generate
 from mv6d.cli.keypoints import keypoints
+from mv6d.cli.record import record
 from mv6d.cli.show_scene import show_scene
 from mv6d.cli.train import train
 from mv6d.cli.train_objects import train_objects
@@ -34,6 +35,7 @@ SUBCOMMANDS: dict[str, Callable[..., object]] = {
     "eval": eval_checkpoint,
     "generate": generate,
     "keypoints": keypoints,
+    "record": record,
     "show-scene": show_scene,
     "train": train,
     "train-objects": train_objects,
