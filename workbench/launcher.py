@@ -91,6 +91,12 @@ class LaunchOptions:
     """seed of the perturbation"""
     watch: Annotated[Path | None, tyro.conf.arg(metavar="DIR", help_behavior_hint="")] = None
     """serve the scenes of DIR (dataset format) and run each new complete scene written there"""
+    recording: Annotated[Path | None, tyro.conf.arg(metavar="DIR", help_behavior_hint="")] = None
+    """play the RealSense recordings of DIR (`mv6d record`, one file per camera, rig.json) as live frames"""
+    calibration: Annotated[Path | None, tyro.conf.arg(metavar="FILE", help_behavior_hint="(default: DIR/rig.json)")] = None
+    """camera poses of the recording's cameras (`mv6d calibrate`)"""
+    real_time: bool = False
+    """play a recording at its recorded pace (frames that the model cannot keep up with are skipped)"""
     live: bool = False
     """simulated live input: cameras slowly moving around the scene"""
     live_period: Annotated[float, tyro.conf.arg(metavar="S")] = 1.5
@@ -368,6 +374,28 @@ def _serve_watch(options: LaunchOptions, pipeline, models, views, noise) -> int:
         raise LaunchError(f"--watch {root} is not a folder")
     root.mkdir(parents=True, exist_ok=True)
     source = FolderSource(root, poll_s=0.25, name=f"watched {root.name}")
+    hint = f"(e.g. `mv6d generate --out {root}`)"
+    return _serve_feed(options, source, root, hint, pipeline, models, views, noise)
+
+
+def _serve_recording(options: LaunchOptions, pipeline, models, views, noise) -> int:
+    """Serve a folder of RealSense recordings (``mv6d record``) as live frames."""
+    from mv6d.live.realsense import RealSenseUnavailable
+    from mv6d.live.recording import RecordingSource
+
+    root: Path = options.recording
+    if not root.is_dir():
+        raise LaunchError(f"--recording {root} is not a folder (write one with `mv6d record`)")
+    try:
+        source = RecordingSource(root, calibration=options.calibration, real_time=options.real_time)
+    except (RealSenseUnavailable, ValueError, OSError, RuntimeError) as exc:
+        raise LaunchError(f"--recording {root}: {_one_line(exc)}") from None
+    return _serve_feed(options, source, root, "(the recording has no frames yet)", pipeline, models, views, noise)
+
+
+def _serve_feed(options: LaunchOptions, source, root: Path, hint: str, pipeline, models, views, noise) -> int:
+    """Serve a growing frame source (a watched folder, a recording): its frames, and each new
+    one as it arrives; the source is closed when the app stops."""
     try:
         ids = source.frame_ids()
         if options.scene is not None and options.scene not in ids:
@@ -375,8 +403,7 @@ def _serve_watch(options: LaunchOptions, pipeline, models, views, noise) -> int:
             raise LaunchError(f"scene {options.scene} is not in {root}: {where}")
         first = options.scene if options.scene is not None else (ids[-1] if ids else None)
         if first is None:
-            print(f"waiting for the first complete scene in {root} (e.g. `mv6d generate --out {root}`) ...",
-                  file=sys.stderr, flush=True)  # fmt: skip
+            print(f"waiting for the first complete scene in {root} {hint} ...", file=sys.stderr, flush=True)
             while first is None:
                 first = source.wait_new(1.0)
         scene = source.load(first)
@@ -424,12 +451,14 @@ def _run(options: LaunchOptions) -> int:
     exporting = options.export is not None or options.export_grid is not None
     if options.watch is not None and (options.data is not None or options.live or exporting):
         raise LaunchError("--watch serves a folder in the browser: it cannot be combined with --data, --live or --export")
+    if options.recording is not None and (options.watch is not None or options.data is not None or options.live or exporting):
+        raise LaunchError("--recording plays frames in the browser: it cannot be combined with --watch, --data, --live or --export")
     if options.live and exporting:
         raise LaunchError("--live is for the browser app: it cannot be combined with --export or --export-grid")
     from mv6d.data.camera_noise import CameraPoseNoise
 
     noise = CameraPoseNoise(options.perturb_mm / 1000.0, math.radians(options.perturb_deg), options.perturb_seed)
-    if options.watch is not None:
+    if options.watch is not None or options.recording is not None:
         if options.scene is not None and options.scene < 0:
             raise LaunchError(f"--scene must be >= 0, got {options.scene}")
         model, _cfg = load_checkpoint_or_fail(options.checkpoint)
@@ -438,7 +467,8 @@ def _run(options: LaunchOptions) -> int:
 
         models = _models_for(options.checkpoint, None)
         pipeline = ScenePipeline(model, model_info(models), camera_poses=options.camera_poses)
-        return _serve_watch(options, pipeline, models, views, noise)
+        serve = _serve_watch if options.watch is not None else _serve_recording
+        return serve(options, pipeline, models, views, noise)
     scene_id = 42 if options.scene is None else options.scene
     sources = dataset_sources(options.data, options.rig, scene_id, options.layout)
     model, _cfg = load_checkpoint_or_fail(options.checkpoint)

@@ -35,6 +35,8 @@ OBJECT_RULE = "objects with >= 1 visible pixel in a listed view"
 def counted_objects(scene: SceneRecord, view_list: Sequence[int]) -> list[int]:
     """Indices into ``scene.obj_ids`` of the objects with a visible pixel in a listed view."""
     idx = [int(c) for c in view_list]
+    if len(scene.obj_ids) == 0:  # live frames: no ground truth
+        return []
     pixels = scene.masks_visib[idx].reshape(len(idx), len(scene.obj_ids), -1).any(axis=-1)  # (V, K)
     return [int(k) for k in np.flatnonzero(pixels.any(axis=0))]
 
