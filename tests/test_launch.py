@@ -31,6 +31,9 @@ def _launch(*args: str, env: dict[str, str] | None = None, timeout: float = 120)
         (["--data", "/nonexistent/mv6d-data"], "no dataset folder /nonexistent/mv6d-data"),
         (["--views", "0,x"], "--views must be comma-separated camera indices"),
         (["--perturb-mm", "-5"], "--perturb-mm must be a finite number >= 0"),
+        (["--recording", "/nonexistent/rec"], "--recording /nonexistent/rec is not a folder"),
+        (["--realsense"], "--realsense needs --calibration rig.json"),
+        (["--realsense", "--data", "/tmp"], "--realsense serves live cameras in the browser: it cannot be combined"),
     ],
 )
 def test_user_errors_are_one_line_and_exit_2(tmp_path, args, message):

@@ -97,6 +97,10 @@ class LaunchOptions:
     """camera poses of the recording's cameras (`mv6d calibrate`)"""
     real_time: bool = False
     """play a recording at its recorded pace (frames that the model cannot keep up with are skipped)"""
+    realsense: bool = False
+    """live frames from connected RealSense cameras (--serials, --calibration; `mv6d calibrate`)"""
+    serials: tuple[str, ...] = ()
+    """--realsense: the cameras by serial number (default: every connected one), the first the reference view"""
     live: bool = False
     """simulated live input: cameras slowly moving around the scene"""
     live_period: Annotated[float, tyro.conf.arg(metavar="S")] = 1.5
@@ -393,6 +397,23 @@ def _serve_recording(options: LaunchOptions, pipeline, models, views, noise) -> 
     return _serve_feed(options, source, root, "(the recording has no frames yet)", pipeline, models, views, noise)
 
 
+def _serve_realsense(options: LaunchOptions, pipeline, models, views, noise) -> int:
+    """Serve live frames of connected RealSense cameras with their calibrated poses."""
+    from mv6d.live.realsense import RealSenseSource, RealSenseUnavailable, connected_serials
+
+    if options.calibration is None:
+        raise LaunchError("--realsense needs --calibration rig.json (the cameras' poses: `mv6d calibrate`)")
+    try:
+        serials = list(options.serials) or connected_serials()
+        if not serials:
+            raise LaunchError("--realsense: no RealSense camera is connected (check the USB 3 cables, or rs-enumerate-devices)")
+        source = RealSenseSource(serials, options.calibration)
+    except (RealSenseUnavailable, ValueError, OSError, RuntimeError) as exc:
+        raise LaunchError(f"--realsense: {_one_line(exc)}") from None
+    return _serve_feed(options, source, Path(f"realsense-{'-'.join(serials)}"), "(waiting for the cameras)",
+                       pipeline, models, views, noise)  # fmt: skip
+
+
 def _serve_feed(options: LaunchOptions, source, root: Path, hint: str, pipeline, models, views, noise) -> int:
     """Serve a growing frame source (a watched folder, a recording): its frames, and each new
     one as it arrives; the source is closed when the app stops."""
@@ -453,12 +474,15 @@ def _run(options: LaunchOptions) -> int:
         raise LaunchError("--watch serves a folder in the browser: it cannot be combined with --data, --live or --export")
     if options.recording is not None and (options.watch is not None or options.data is not None or options.live or exporting):
         raise LaunchError("--recording plays frames in the browser: it cannot be combined with --watch, --data, --live or --export")
+    if options.realsense and (options.recording is not None or options.watch is not None or options.data is not None
+                              or options.live or exporting):  # fmt: skip
+        raise LaunchError("--realsense serves live cameras in the browser: it cannot be combined with --recording, --watch, --data, --live or --export")
     if options.live and exporting:
         raise LaunchError("--live is for the browser app: it cannot be combined with --export or --export-grid")
     from mv6d.data.camera_noise import CameraPoseNoise
 
     noise = CameraPoseNoise(options.perturb_mm / 1000.0, math.radians(options.perturb_deg), options.perturb_seed)
-    if options.watch is not None or options.recording is not None:
+    if options.watch is not None or options.recording is not None or options.realsense:
         if options.scene is not None and options.scene < 0:
             raise LaunchError(f"--scene must be >= 0, got {options.scene}")
         model, _cfg = load_checkpoint_or_fail(options.checkpoint)
@@ -467,7 +491,7 @@ def _run(options: LaunchOptions) -> int:
 
         models = _models_for(options.checkpoint, None)
         pipeline = ScenePipeline(model, model_info(models), camera_poses=options.camera_poses)
-        serve = _serve_watch if options.watch is not None else _serve_recording
+        serve = _serve_watch if options.watch is not None else _serve_recording if options.recording is not None else _serve_realsense
         return serve(options, pipeline, models, views, noise)
     scene_id = 42 if options.scene is None else options.scene
     sources = dataset_sources(options.data, options.rig, scene_id, options.layout)
