@@ -53,6 +53,9 @@ def test_a_recording_plays_in_the_browser(tmp_path, models, renderer):
             text = page.evaluate("document.body.innerText")
             assert "views [0, 1, 2]" in text and "(no ground truth)" in text
             found = int(text.split("(no ground truth): ")[1].split()[0])
+            page.wait_for_function("document.body.innerText.includes('cam-c')", timeout=30000, polling=250)
+            text = page.evaluate("document.body.innerText")
+            assert all(f"cam-{c}" in text for c in "abc"), text  # each camera's status line
             assert found >= 5, text  # the shipped network finds most of the 11 objects in the played frames
             page.wait_for_timeout(2500)  # the viser scene fades in
             shot = cv2.imdecode(np.frombuffer(page.screenshot(), np.uint8), cv2.IMREAD_COLOR)

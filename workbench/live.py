@@ -19,6 +19,7 @@ sources.
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 import threading
@@ -59,6 +60,7 @@ class FolderFeed:
         self.wait_s = float(wait_s)
         self.arrived: list[int] = []
         """Frame ids announced by the source, in arrival order."""
+        self._arrival_s: collections.deque[float] = collections.deque(maxlen=10)
         self._stop = threading.Event()
         gui = wb.server.gui
         with gui.add_folder("Live frames"):
@@ -69,19 +71,38 @@ class FolderFeed:
         self._thread.start()
 
     def _loop(self) -> None:
+        latest = None
         while not self._stop.is_set():
             try:
                 frame_id = self.source.wait_new(self.wait_s)
-                if frame_id is None or self._stop.is_set():
+                if self._stop.is_set():
                     continue
+                if frame_id is None:
+                    if latest is not None and hasattr(self.source, "status_text"):
+                        self.info.content = self._describe(latest)  # camera states age while nothing arrives
+                    continue
+                latest = frame_id
                 self.arrived.append(frame_id)
-                ids = self.source.frame_ids()
+                self._arrival_s.append(time.monotonic())
                 self.wb.refresh()  # the navigation reads the source's ids: show the new count
-                self.info.content = f"Watching {self.source.name}: scene {frame_id} arrived ({len(ids)} scenes)."
+                self.info.content = self._describe(frame_id)
                 if self.follow.value:
                     self.wb.go_to(frame_id)
             except Exception as exc:  # a bad frame must not end the watch
                 self.wb.report_error(exc)
+
+    def _describe(self, frame_id: int) -> str:
+        """The panel text: the latest frame, the rate frames arrive at, and, for cameras
+        (``mv6d.live``), each camera's state, frame age and dropped frames."""
+        ids = self.source.frame_ids()
+        text = f"Watching {self.source.name}: scene {frame_id} arrived ({len(ids)} scenes)."
+        recent = list(self._arrival_s)
+        if len(recent) >= 2 and recent[-1] > recent[0]:
+            text += f" {(len(recent) - 1) / (recent[-1] - recent[0]):.2f} frames/s achieved."
+        status = getattr(self.source, "status_text", None)
+        if callable(status):
+            text += "\n\n" + "\n\n".join(f"`{line}`" for line in status().splitlines())
+        return text
 
     def close(self) -> None:
         """Stop the thread and close the source (idempotent)."""
