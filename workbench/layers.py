@@ -353,9 +353,9 @@ def metrics_markdown(result: SceneRun, threshold_m: float = 0.02) -> str:
             f"ADD(-S) < 2 cm {row.add_or_adds_below_pct:.1f} %",
         ]
     elif len(result.scene.obj_ids) == 0:  # a live frame: nothing to score, say what was found
-        found = sorted(result.trace.objects)
+        found = sorted(o for o, t in result.trace.objects.items() if t.found)
         lines += ["", f"**Live frame** (no ground truth): {len(found)} objects found"
-                  + (f": {', '.join(str(o) for o in found)}" if found else "")]  # fmt: skip
+                  + (f", obj_ids {', '.join(str(o) for o in found)}" if found else "")]  # fmt: skip
     else:
         lines += ["", "No ground-truth object is visible in these views."]
     t = result.timings_ms
