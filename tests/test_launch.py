@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import cv2
@@ -170,9 +171,20 @@ def _default_sigint() -> None:
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
+def wait_until_ready(proc: subprocess.Popen, timeout_s: float) -> str:
+    """The URL a ``launch.py`` subprocess prints once it serves (its stderr where it ended first)."""
+    deadline = time.monotonic() + timeout_s
+    line = ""
+    while time.monotonic() < deadline and "ready" not in line:
+        line = proc.stdout.readline()
+        if not line and proc.poll() is not None:
+            break
+    assert "MV6D workbench ready: http://127.0.0.1:" in line, proc.stderr.read() if proc.poll() is not None else line
+    return line.split("ready: ")[1].split()[0]
+
+
 def test_watch_serves_each_new_scene_of_a_folder(tmp_path, models, renderer):
     import signal
-    import time
 
     from mv6d.data.format import save_scene, scene_dir
     from mv6d.data.synth.scene import synthesize_scene
@@ -197,13 +209,7 @@ def test_watch_serves_each_new_scene_of_a_folder(tmp_path, models, renderer):
         save_scene(staging, record)  # the generator's way: a hidden folder, then one rename
         scene_dir(watch, 9).parent.mkdir(parents=True, exist_ok=True)
         os.rename(staging, scene_dir(watch, 9))
-        deadline = time.monotonic() + 120
-        line = ""
-        while time.monotonic() < deadline and "ready" not in line:
-            line = proc.stdout.readline()
-            if not line and proc.poll() is not None:
-                break
-        assert "MV6D workbench ready: http://127.0.0.1:" in line, proc.stderr.read() if proc.poll() is not None else line
+        wait_until_ready(proc, 120)
         proc.send_signal(signal.SIGINT)
         # communicate() drains both pipes while waiting: a full pipe must not block the exit.
         _, err = proc.communicate(timeout=90)

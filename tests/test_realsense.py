@@ -182,7 +182,7 @@ def test_intrinsics_and_depth_units_come_from_the_streams(tmp_path, frames):
 
     from mv6d.calib import CameraCalibration, RigCalibration
     from mv6d.geometry.camera import Intrinsics
-    from mv6d.data.layouts import _resampled
+    from mv6d.data.layouts import resampled_view
     from mv6d.live.recording import RecordingSource, rig_calibration_of, write_camera_recording, write_recording
 
     scene = frames[0]
@@ -210,7 +210,7 @@ def test_intrinsics_and_depth_units_come_from_the_streams(tmp_path, frames):
         T_world_obj=np.zeros((0, 4, 4)), masks_visib=np.zeros((1, 0, 60, 80), bool),
         masks_full=np.zeros((1, 0, 60, 80), bool),
     )  # fmt: skip
-    want = _resampled(own, scene.intrinsics)
+    want = resampled_view(own, scene.intrinsics)
     np.testing.assert_allclose(record.depth_m[2], want.depth_m[0], atol=1e-6)
     np.testing.assert_array_equal(record.rgb[2], want.rgb[0])
     # and it shows the scene: most pixels agree with the scene's own view 2 within a few mm

@@ -9,14 +9,13 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from test_launch import _default_sigint
+from test_launch import _default_sigint, wait_until_ready
 from test_workbench_browser import CHROMIUM_ARGS
 
 REPO = Path(__file__).resolve().parents[1]
@@ -37,14 +36,7 @@ def test_a_recording_plays_in_the_browser(tmp_path, models, renderer):
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, preexec_fn=_default_sigint,
     )  # fmt: skip
     try:
-        deadline = time.monotonic() + 180
-        line = ""
-        while time.monotonic() < deadline and "ready" not in line:
-            line = proc.stdout.readline()
-            if not line and proc.poll() is not None:
-                break
-        assert "MV6D workbench ready: http://127.0.0.1:" in line, proc.stderr.read() if proc.poll() is not None else line
-        url = line.split("ready: ")[1].split()[0]
+        url = wait_until_ready(proc, 180)
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=shutil.which("chromium"), args=CHROMIUM_ARGS)
             page = browser.new_context(viewport={"width": 1000, "height": 700}).new_page()

@@ -218,7 +218,7 @@ class SceneSource:
         """True for the cache: a scene missing on disk is generated when loaded."""
         self.generated: list[int] = []
         """Scenes this source generated, in order."""
-        self.dataset = getattr(self, "dataset", None)
+        self.dataset = None
         self._records: dict[int, SceneRecord] | None = None
         self._generate_lock = threading.Lock()
         self._closed = threading.Event()

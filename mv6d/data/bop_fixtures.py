@@ -18,6 +18,7 @@ layout; the staging folder is removed once the layout is complete.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from collections.abc import Sequence
@@ -91,8 +92,6 @@ def _write_models(source: Path, target: Path, ids: dict[int, int]) -> None:
 
 
 def _renumbered(record: SceneRecord, ids: dict[int, int]) -> SceneRecord:
-    import dataclasses
-
     return dataclasses.replace(record, obj_ids=np.array([ids[int(o)] for o in record.obj_ids], np.int64))
 
 

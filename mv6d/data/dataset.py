@@ -443,7 +443,7 @@ class MultiViewDataset(torch.utils.data.Dataset):
             raise ValueError(f"cfg must be a LoaderConfig, got {type(cfg).__name__}")
         if split == "test" and cfg.augment is not None:
             raise ValueError("cfg.augment must be None for the test split: augmentation is for training only")
-        self.layout = root if isinstance(root, DatasetLayout) else open_dataset(root)
+        self.layout = open_dataset(root)
         self.root = self.layout.root
         self.redraw_partners = bool(redraw_partners)
         self.split = split

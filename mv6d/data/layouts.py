@@ -55,6 +55,7 @@ __all__ = [
     "MvYcbLayout",
     "BopLayout",
     "open_dataset",
+    "resampled_view",
 ]
 
 Layout = Literal["mv-ycb", "bop-pbr", "bop-video", "bop-multisensor"]
@@ -99,26 +100,6 @@ class DatasetLayout:
         """The folder holding a scene's files (for messages)."""
         raise NotImplementedError
 
-    def is_complete(self, scene_id: int) -> bool:
-        try:
-            self.where(scene_id)
-        except ValueError:
-            return False
-        return True
-
-    def split_of(self, scene_id: int) -> str:
-        for split in ("train", "test"):
-            if int(scene_id) in self._split_sets()[split]:
-                return split
-        raise ValueError(f"scene {scene_id} is not a scene of {self.root} ({self.describe()})")
-
-    def _split_sets(self) -> dict[str, set[int]]:
-        cache = self.__dict__.get("_sets")
-        if cache is None:
-            cache = {s: set(self.scene_ids(s)) for s in ("train", "test")}  # type: ignore[arg-type]
-            self.__dict__["_sets"] = cache
-        return cache
-
     def describe(self) -> str:
         raise NotImplementedError
 
@@ -150,9 +131,6 @@ class MvYcbLayout(DatasetLayout):
             return sorted(self._split["train"] + self._split["test"])
         return list(self._split[split])
 
-    def split_of(self, scene_id: int) -> str:
-        return fmt.split_of(int(scene_id))
-
     def where(self, scene_id: int) -> Path:
         return fmt.scene_dir(self.root, int(scene_id))
 
@@ -165,9 +143,6 @@ class MvYcbLayout(DatasetLayout):
     def object_ids(self, scene_id: int) -> list[int]:
         gts = fmt.load_scene_gt(self.where(scene_id))
         return [int(g["obj_id"]) for g in gts[min(gts)]] if gts else []
-
-    def is_complete(self, scene_id: int) -> bool:
-        return fmt.is_complete_scene(self.where(scene_id))
 
     def describe(self) -> str:
         return (
@@ -341,9 +316,6 @@ class BopLayout(DatasetLayout):
             raise ValueError(f"split must be 'train', 'test' or 'all', got {split!r}")
         return sorted(sid for sid, s in self._scenes.items() if split == "all" or s.split == split)
 
-    def split_of(self, scene_id: int) -> str:
-        return self._scene(scene_id).split
-
     def where(self, scene_id: int) -> Path:
         return self._scene(scene_id).folder
 
@@ -383,13 +355,13 @@ class BopLayout(DatasetLayout):
         ]
         reference = records[0].intrinsics
         by_name = dict(zip(scene.sensors, records))
-        return _merge_views([_resampled(by_name[s], reference) for s in sensors], scene_id, reference)
+        return _merge_views([resampled_view(by_name[s], reference) for s in sensors], scene_id, reference)
 
     def describe(self) -> str:
         return f"{self.layout}: {self._found}"
 
 
-def _resampled(record: SceneRecord, target: Intrinsics) -> SceneRecord:
+def resampled_view(record: SceneRecord, target: Intrinsics) -> SceneRecord:
     """A one-view record seen through ``target``'s camera model from the same optical centre.
 
     Pixel ``p`` of the target camera looks along the ray ``inv(K_t) p``, which the source camera
@@ -468,7 +440,7 @@ def _is_mv_ycb(root: Path) -> bool:
 
 
 def open_dataset(
-    root: Path | str,
+    root: Path | str | DatasetLayout,
     layout: str | None = None,
     frames: int = VIDEO_FRAMES,
     anchor_obj_id: int | None = None,
@@ -476,7 +448,7 @@ def open_dataset(
     """The dataset at ``root``, its layout recognised (``layout=None``) or as told.
 
     Args:
-        root: a dataset root (or one BOP split folder).
+        root: a dataset root (or one BOP split folder); an opened dataset is returned as it is.
         layout: one of :data:`LAYOUTS`, or None to recognise it: ``split.json`` or
             ``dataset_info.json`` (or only ``train/`` and ``test/`` folders whose scene ids follow
             the MV-YCB split rule) mean ``mv-ycb``; otherwise each BOP split folder is
@@ -488,6 +460,8 @@ def open_dataset(
     Raises:
         ValueError: the folder is missing or holds no dataset of the layout, with what was looked for.
     """
+    if isinstance(root, DatasetLayout):
+        return root
     root = Path(root)
     if not root.is_dir():
         raise ValueError(f"data folder {root} does not exist")

@@ -61,7 +61,7 @@ def select_scene_ids(root: Path | DatasetLayout, split: str, scenes: str | None 
     """
     if split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
-    dataset = _opened(root)
+    dataset = open_dataset(root)
     root = dataset.root
     ids = dataset.scene_ids(split)  # type: ignore[arg-type]
     if scenes is not None:
@@ -78,10 +78,6 @@ def view_list_of(views: int) -> tuple[int, ...]:
     if isinstance(views, bool) or not isinstance(views, (int, np.integer)) or views < 1:
         raise ValueError(f"views must be an int >= 1, got {views!r}")
     return tuple(range(int(views)))
-
-
-def _opened(root: Path | str | DatasetLayout) -> DatasetLayout:
-    return root if isinstance(root, DatasetLayout) else open_dataset(root)
 
 
 def _objects_from_files(
@@ -143,7 +139,7 @@ def check_objects_known(
     Raises:
         ValueError: naming the unknown obj_ids and a scene of each (the scenes' scene_gt.json).
     """
-    dataset = _opened(root)
+    dataset = open_dataset(root)
     root = dataset.root
     unknown: dict[int, int] = {}
     for scene_id in scene_ids:
@@ -213,7 +209,7 @@ def evaluate_scenes(
     ids = [int(s) for s in scene_ids]
     if not ids or len(set(ids)) != len(ids):
         raise ValueError(f"scene_ids must be a non-empty list of distinct ids, got {list(scene_ids)[:8]}")
-    dataset = _opened(root)
+    dataset = open_dataset(root)
     root = dataset.root
     notes = dict(notes or {})
     runs = {

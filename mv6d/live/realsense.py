@@ -23,7 +23,7 @@ serial number, and groups their frames into multi-view frames (``SceneRecord``):
   ``T_world_cam`` from the rig calibration (``mv6d.calib``; refused where its serials or
   resolutions do not match the streams), no objects. All views of a ``SceneRecord`` share one
   camera: a view whose intrinsics differ from the first view's is resampled into them with the
-  homography ``K_s inv(K_ref)`` (``mv6d.data.layouts._resampled``).
+  homography ``K_s inv(K_ref)`` (``mv6d.data.layouts.resampled_view``).
 
 It has the methods of the workbench's ``FrameSource`` (``name``, ``frame_ids``, ``load``,
 ``wait_new``, ``close``): frame ids count the multi-view frames from 0; the last
@@ -52,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+from mv6d.data.layouts import resampled_view
 from mv6d.data.format import SceneRecord
 from mv6d.geometry.camera import Intrinsics
 from mv6d.live import INSTALL_HINT
@@ -588,11 +589,6 @@ class _CameraState:
         self.failed = False
 
 
-def _resampled_view(view: SceneRecord, target: Intrinsics) -> SceneRecord:
-    from mv6d.data.layouts import _resampled
-
-    return _resampled(view, target)
-
 
 class RealSenseSource:
     """Multi-view frames from RealSense cameras (module docstring); a workbench ``FrameSource``.
@@ -872,7 +868,7 @@ class RealSenseSource:
                 masks_visib=np.zeros((1, 0, intr.height, intr.width), bool),
                 masks_full=np.zeros((1, 0, intr.height, intr.width), bool),
             )
-            views.append(view if intr == reference else _resampled_view(view, reference))
+            views.append(view if intr == reference else resampled_view(view, reference))
         V, H, W = len(views), reference.height, reference.width
         record = SceneRecord(
             scene_id=frame_id,

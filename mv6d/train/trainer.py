@@ -46,7 +46,7 @@ from torch.utils.data import DataLoader
 
 from mv6d.data.augment import AugmentConfig
 from mv6d.data.dataset import ConcatMultiViewDataset, LoaderConfig, MultiViewDataset, collate_multiview
-from mv6d.data.layouts import open_dataset
+from mv6d.data.layouts import DatasetLayout, open_dataset
 from mv6d.data.models import load_object_models
 from mv6d.data.objects import ModelInfo, class_obj_ids, model_info, object_table
 from mv6d.data.views import ViewCountBatchSampler, training_view_lists
@@ -247,16 +247,17 @@ continue the same run)."""
 # -- dataset facts ------------------------------------------------------------------------------
 
 
-def dataset_num_cameras(root: Path, layout: str | None = None) -> int:
+def dataset_num_cameras(root: Path | DatasetLayout, layout: str | None = None) -> int:
     """Number of cameras (views) of the dataset's scenes, from its first scene."""
     dataset = open_dataset(root, layout)
+    root = dataset.root
     ids = dataset.scene_ids("train") or dataset.scene_ids("test")
     if not ids:
         raise ValueError(f"dataset {root} has no scenes ({dataset.describe()})")
     return dataset.num_views(ids[0])
 
 
-def dataset_view_counts(root: Path, layout: str | None = None) -> tuple[int, ...]:
+def dataset_view_counts(root: Path | DatasetLayout, layout: str | None = None) -> tuple[int, ...]:
     """Training view counts of a dataset from its rig (``dataset_info.json``) or BOP layout.
 
     FixCam, WiggleCam and a multi-sensor rig train on all their cameras at once, MovingCam, PBR
@@ -267,7 +268,7 @@ def dataset_view_counts(root: Path, layout: str | None = None) -> tuple[int, ...
         ValueError: an MV-YCB root without ``dataset_info.json``, or a rig this function does not know.
     """
     dataset = open_dataset(root, layout)
-    where = Path(root) / "dataset_info.json" if dataset.layout == "mv-ycb" else Path(root)
+    where = dataset.root / "dataset_info.json" if dataset.layout == "mv-ycb" else dataset.root
     if dataset.layout == "mv-ycb" and not where.is_file():
         raise ValueError(f"{where} is missing: cannot tell the rig; give TrainConfig.view_counts explicitly")
     # a BOP root with several layouts (train_pbr/ and test/ videos) counts as its training layout
@@ -277,7 +278,7 @@ def dataset_view_counts(root: Path, layout: str | None = None) -> tuple[int, ...
             f"{where} names rig {rig!r}, expected one of {sorted(RIG_VIEW_COUNTS)}; "
             "give TrainConfig.view_counts explicitly"
         )
-    cameras = dataset_num_cameras(root, layout)
+    cameras = dataset_num_cameras(dataset)
     return (cameras,) if RIG_VIEW_COUNTS[rig] == "all" else tuple(range(1, min(cameras, MAX_VIEW_COUNT) + 1))
 
 
@@ -306,19 +307,20 @@ def resolve_config(cfg: TrainConfig) -> TrainConfig:
     """
     data = Path(cfg.data)
     dataset = open_dataset(data, cfg.layout)
-    cameras = dataset_num_cameras(data, cfg.layout)
+    cameras = dataset_num_cameras(dataset)
     for extra in cfg.extra_data:
         if not Path(extra).is_dir():
             raise ValueError(f"extra data folder {extra} does not exist")
-        if dataset_num_cameras(Path(extra), cfg.layout) != cameras:
+        extra_cameras = dataset_num_cameras(Path(extra), cfg.layout)
+        if extra_cameras != cameras:
             raise ValueError(
-                f"extra data folder {extra} has {dataset_num_cameras(Path(extra), cfg.layout)} cameras per scene, "
+                f"extra data folder {extra} has {extra_cameras} cameras per scene, "
                 f"{data} has {cameras}: the datasets must share one rig"
             )
     models_dir = cfg.models_dir if cfg.models_dir is not None else dataset.models_dir
     return dataclasses.replace(
         cfg,
-        view_counts=tuple(sorted(cfg.view_counts)) if cfg.view_counts is not None else dataset_view_counts(data, cfg.layout),
+        view_counts=tuple(sorted(cfg.view_counts)) if cfg.view_counts is not None else dataset_view_counts(dataset),
         points_per_view=cfg.points_per_view or model_config(cfg.model).points_per_view,
         cycle_steps=cfg.cycle_steps if cfg.cycle_steps is not None else max(2, cfg.steps // 3),
         models_dir=None if models_dir is None else Path(models_dir),
@@ -555,7 +557,9 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
             )
 
     # data: training items, this rank's share of the batches, evaluation items
-    num_cameras = dataset_num_cameras(cfg.data, cfg.layout)
+    # opened once: a BOP root is indexed by reading every chunk's tables
+    datasets = [open_dataset(root, cfg.layout) for root in (cfg.data, *cfg.extra_data)]
+    num_cameras = dataset_num_cameras(datasets[0])
     view_lists, redraw = view_lists_for(num_cameras, cfg.view_counts)
     loader_cfg = LoaderConfig(
         points_per_view=cfg.points_per_view, class_obj_ids=model_cfg.classes,
@@ -564,10 +568,10 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
     )  # fmt: skip
     # Each extra root draws with its own seed: its scene ids repeat the first root's.
     train_set = ConcatMultiViewDataset([
-        MultiViewDataset(open_dataset(root, cfg.layout), "train", models, view_lists,
+        MultiViewDataset(dataset, "train", models, view_lists,
                          dataclasses.replace(loader_cfg, seed=cfg.seed + i), cameras=cfg.camera_poses,
                          redraw_partners=redraw)
-        for i, root in enumerate((cfg.data, *cfg.extra_data))
+        for i, dataset in enumerate(datasets)
     ])  # fmt: skip
     sampler = ViewCountBatchSampler(
         train_set.item_view_counts, base_batch_size=cfg.base_batch_size, seed=cfg.seed,
@@ -575,10 +579,10 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
     )  # fmt: skip
     steps_per_epoch = len(sampler)
     eval_set = None
-    eval_ids = open_dataset(cfg.data, cfg.layout).scene_ids(cfg.eval_split)[: cfg.eval_scenes]
+    eval_ids = datasets[0].scene_ids(cfg.eval_split)[: cfg.eval_scenes]
     if dist.is_main and cfg.eval_every > 0 and eval_ids and not cfg.image_only:
         eval_set = MultiViewDataset(
-            open_dataset(cfg.data, cfg.layout), cfg.eval_split, models, [lists[0] for lists in view_lists.values()],
+            datasets[0], cfg.eval_split, models, [lists[0] for lists in view_lists.values()],
             dataclasses.replace(loader_cfg, augment=None, label_image_stride=0), scene_ids=eval_ids,
             cameras=cfg.camera_poses,
         )  # fmt: skip
