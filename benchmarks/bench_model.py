@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import statistics
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -31,6 +32,7 @@ import torch
 
 from mv6d.model import MODEL_PRESETS, MV6DNet, count_parameters, model_config, pointnet2
 from mv6d.model.config import ModelConfig
+from mv6d.pose import meanshift
 
 IMPLS = ("old", "new")
 
@@ -65,27 +67,45 @@ def _torch_loop_fps(xyz: torch.Tensor, npoint: int, generator: torch.Generator |
     return pointnet2._farthest_point_sample_torch(xyz, npoint, starts)
 
 
+def _one_batch_weighted_sums(x, ops, bandwidth, workspace):  # noqa: ANN001, ANN202
+    """The mean shift's kernel sums as before: ``(S, N) @ (N, 4)`` (the package's transposed
+    product gives the same sums up to rounding)."""
+    inv_h2 = 1.0 / (bandwidth * bandwidth)
+    lhs = torch.cat(
+        [x * inv_h2, -(x * x).sum(-1, keepdim=True) * (0.5 * inv_h2), torch.ones_like(x[..., :1])], dim=-1
+    )
+    weights = workspace[: x.shape[0] * x.shape[1] * ops.mean_rhs.shape[1]].view(x.shape[0], x.shape[1], -1)
+    torch.bmm(lhs, ops.exponent_rhs, out=weights)
+    weights.clamp_(min=math.log(torch.finfo(x.dtype).tiny) + 1.0).exp_()
+    return torch.bmm(weights, ops.mean_rhs)
+
+
 @contextmanager
 def pointnet_ops(impl: str) -> Iterator[None]:
-    """Run the network with the package's PointNet++ index ops (``"new"``) or the earlier ones
-    (``"old"``: farthest point sampling as a loop of torch ops, ball query and three nearest
-    neighbours from dense ``(B, M, N)`` distance chunks, as on every device before).
+    """Run with the package's CPU ops (``"new"``) or the earlier ones (``"old"``).
 
-    The old ops are the package's own device-independent paths (still used off the CPU),
-    patched in where the set abstraction looks them up; both give the same indices
-    (``tests/test_pointnet2.py``).
+    Old: farthest point sampling as a loop of torch ops, ball query and three nearest neighbours
+    from dense ``(B, M, N)`` distance chunks (the package's device-independent paths, still used
+    off the CPU; the same indices, ``tests/test_pointnet2.py``), and the mean shift's vote sets
+    in one padded batch (``DEFAULT_BUCKET_OVERHEAD = inf``) with the earlier orientation of its kernel-sum
+    product (the same modes up to rounding, ``tests/test_meanshift.py``). Patched in where the
+    set abstraction and the mean shift look them up.
     """
     if impl not in IMPLS:
         raise ValueError(f"impl must be one of {IMPLS}, got {impl!r}")
     saved = pointnet2.farthest_point_sample, pointnet2.ball_query_multi, pointnet2.three_nn
+    saved_ms = meanshift._weighted_sums, meanshift.DEFAULT_BUCKET_OVERHEAD
     if impl == "old":
         pointnet2.farthest_point_sample = _torch_loop_fps
         pointnet2.ball_query_multi = pointnet2._ball_query_multi_dense
         pointnet2.three_nn = pointnet2._three_nn_dense
+        meanshift._weighted_sums = _one_batch_weighted_sums
+        meanshift.DEFAULT_BUCKET_OVERHEAD = math.inf
     try:
         yield
     finally:
         pointnet2.farthest_point_sample, pointnet2.ball_query_multi, pointnet2.three_nn = saved
+        meanshift._weighted_sums, meanshift.DEFAULT_BUCKET_OVERHEAD = saved_ms
 
 
 def _timed(fn: Callable[[], None], repeats: int, impls: Sequence[str] = ("new",)) -> dict[str, dict[str, float]]:

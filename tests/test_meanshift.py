@@ -8,7 +8,10 @@ import pytest
 import torch
 from sklearn.cluster import MeanShift
 
-from mv6d.pose.meanshift import mean_shift, mean_shift_naive
+import itertools
+import math
+
+from mv6d.pose.meanshift import _size_buckets, mean_shift, mean_shift_naive
 
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
@@ -129,6 +132,55 @@ def test_batched_equals_per_set_and_chunking(device: str) -> None:
     assert full.valid.all() and full.converged.all()
 
 
+def test_size_buckets_are_the_cheapest_split() -> None:
+    """The dynamic programme's split costs no more than any split into contiguous runs of the
+    sorted sets (brute force), and every non-empty set is in exactly one bucket."""
+    rng = np.random.default_rng(11)
+    for trial in range(30):
+        counts = [int(c) for c in rng.integers(0, 900, rng.integers(1, 8))]
+        overhead, seeds = float(rng.choice([0.0, 1e4, 1e5, 1e6])), int(rng.choice([16, 256]))
+        buckets = _size_buckets(counts, seeds, overhead)
+        listed = sorted(i for sets, _ in buckets for i in sets)
+        assert listed == [i for i, c in enumerate(counts) if c > 0]
+        assert all(width == max(counts[i] for i in sets) for sets, width in buckets)
+
+        def cost(groups):
+            return sum(overhead + len(g) * min(seeds, max(g)) * max(g) for g in groups)
+
+        sizes = sorted((c for c in counts if c > 0), reverse=True)
+        brute = min(
+            (cost([sizes[a:b] for a, b in zip((0, *cuts), (*cuts, len(sizes)))])
+             for k in range(len(sizes)) for cuts in itertools.combinations(range(1, len(sizes)), k)),
+            default=0.0,
+        )  # fmt: skip
+        assert cost([[counts[i] for i in sets] for sets, _ in buckets]) <= brute + 1e-6
+    assert len(_size_buckets([500, 3, 40], 256, math.inf)) == 1
+    assert _size_buckets([0, 0], 256, 0.0) == []
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_buckets_do_not_change_the_modes(device: str) -> None:
+    """Sets of very different sizes, run as one padded batch, one bucket per set, or the default
+    split, give the same modes, densities and inliers (float64)."""
+    rng = np.random.default_rng(12)
+    sizes = [900, 12, 300, 1, 75, 0, 420]
+    n_max = max(sizes)
+    votes = torch.zeros(len(sizes), n_max, 3, dtype=torch.float64)
+    mask = torch.zeros(len(sizes), n_max, dtype=torch.bool)
+    for b, n in enumerate(sizes):
+        pts = _clusters(rng, rng.uniform(-0.3, 0.3, (2, 3)), [int(0.6 * n), int(0.2 * n)], 0.01, n - int(0.8 * n))
+        slots = torch.from_numpy(np.sort(rng.choice(n_max, n, replace=False)))  # valid votes anywhere
+        votes[b, slots], mask[b, slots] = torch.from_numpy(pts), True
+    votes, mask = votes.to(device), mask.to(device)
+    runs = [mean_shift(votes, mask, bucket_overhead=o) for o in (math.inf, 0.0, 1e5)]
+    for res in runs[1:]:
+        torch.testing.assert_close(res.modes, runs[0].modes, rtol=0, atol=1e-9, equal_nan=True)
+        torch.testing.assert_close(res.density, runs[0].density, rtol=1e-9, atol=0)
+        assert torch.equal(res.inliers, runs[0].inliers) and torch.equal(res.valid, runs[0].valid)
+        assert torch.equal(res.converged, runs[0].converged)
+    assert runs[0].valid.tolist() == [n > 0 for n in sizes]
+
+
 @pytest.mark.parametrize("device", DEVICES)
 def test_masked_votes_are_ignored(device: str) -> None:
     rng = np.random.default_rng(4)
@@ -246,6 +298,7 @@ def test_float32_and_float64(device: str) -> None:
         (dict(votes=torch.zeros(5, 3), max_seeds=2.5), "max_seeds must be"),
         (dict(votes=torch.zeros(5, 3), prune_ratio=1.0), "prune_ratio must be"),
         (dict(votes=torch.zeros(5, 3), max_kernel_elements=0), "max_kernel_elements must be"),
+        (dict(votes=torch.zeros(5, 3), bucket_overhead=-1.0), "bucket_overhead must be"),
     ],
 )
 def test_invalid_arguments(kwargs: dict, match: str) -> None:

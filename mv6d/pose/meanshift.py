@@ -10,6 +10,10 @@ Each seed ``x`` moves to the kernel-weighted mean of its set's valid votes,
 is the seed whose end point has the largest kernel density ``sum_i k(x, v_i)``. Memory is
 O(seeds x votes) per chunk of sets, never O(votes^2).
 
+On the CPU the sets run in buckets of similar size (:func:`_size_buckets`): the voting stage's
+sets range from a handful of votes to thousands, and one padded batch would give every set the
+largest one's votes and seeds (at 2,048 points per view, 4x the kernel weights that the sets hold).
+
 Seeds whose density falls below ``prune_ratio`` times the best density of their set are stopped
 early. Along a Gaussian mean-shift path the density only grows (Comaniciu & Meer, TPAMI 2002), so
 such a seed can change the answer only by climbing more than ``1 / prune_ratio``-fold to a mode that
@@ -32,6 +36,10 @@ import torch
 # Most kernel weights held at once: 2**22 float32 = 16 MiB. Bigger (sets, seeds, votes) problems are
 # evaluated in chunks; on CPU chunks of 2**18 to 2**22 run equally fast, larger ones slower.
 DEFAULT_MAX_KERNEL_ELEMENTS = 1 << 22
+# One more bucket of sets costs about as much as this many kernel weights per shift iteration on
+# a CPU core (a dozen small torch calls, ~0.1 ms, against ~2 ns per weight for the two batch
+# products and the exponential); see _size_buckets.
+DEFAULT_BUCKET_OVERHEAD = float(1 << 16)
 
 
 class MeanShiftResult(NamedTuple):
@@ -213,7 +221,9 @@ def _weighted_sums(
     # ~100x slower on CPUs; it changes no weight above ~3e-38 (float32) or ~6e-308 (float64), and it
     # keeps every weight sum > 0.
     weights.clamp_(min=math.log(torch.finfo(x.dtype).tiny) + 1.0).exp_()
-    return torch.bmm(weights, ops.mean_rhs)
+    # The product as (4, N) @ (N, S), transposed back: BLAS runs this shape several times faster
+    # than (S, N) @ (N, 4) on the CPU.
+    return torch.bmm(ops.mean_rhs.transpose(1, 2), weights.transpose(1, 2)).transpose(1, 2)
 
 
 def _kernel_sums(
@@ -298,6 +308,88 @@ def _shift_seeds(
     return x, still_moving, iterations
 
 
+def _size_buckets(
+    counts: list[int], max_seeds: int, overhead: float
+) -> list[tuple[list[int], int]]:
+    """Split the non-empty sets into buckets of similar size, each run as one padded batch.
+
+    A batch costs, per shift iteration, ``sets x seeds x votes`` kernel weights at the width of
+    its largest set (seeds ``min(max_seeds, votes)``); every bucket adds ``overhead``. The split
+    minimising the sum over buckets of contiguous runs of the sets sorted by size is found by
+    dynamic programming (O(B^2), B the number of sets). The voting stage's sets range from a
+    handful of votes to thousands: one batch pads them all to the largest.
+
+    Args:
+        counts: valid votes per set.
+        max_seeds: most seeds per set.
+        overhead: cost of one more bucket, in kernel weights (``math.inf``: one bucket).
+
+    Returns:
+        ``(set indices, width)`` per bucket, ``width`` the bucket's largest count; empty sets are
+        left out.
+    """
+    order = sorted((i for i, c in enumerate(counts) if c > 0), key=lambda i: -counts[i])
+    if not order:
+        return []
+    if math.isinf(overhead):
+        return [(order, counts[order[0]])]
+    n = len(order)
+    best = [0.0] + [math.inf] * n  # best[j]: cheapest split of the j largest sets
+    cut = [0] * (n + 1)
+    for j in range(1, n + 1):
+        for i in range(j):  # the last bucket holds sets i..j-1, the largest being order[i]
+            width = counts[order[i]]
+            cost = best[i] + overhead + (j - i) * min(max_seeds, width) * width
+            if cost < best[j]:
+                best[j], cut[j] = cost, i
+    buckets = []
+    j = n
+    while j > 0:
+        i = cut[j]
+        buckets.append((order[i:j], counts[order[i]]))
+        j = i
+    return buckets[::-1]
+
+
+def _densest_modes(
+    votes: torch.Tensor,
+    mask: torch.Tensor,
+    bandwidth: float,
+    max_iter: int,
+    tol: float,
+    max_seeds: int,
+    prune_ratio: float,
+    max_kernel_elements: int,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
+    """Seed, shift and pick the densest end point of each of ``B`` non-empty sets.
+
+    Args:
+        votes: ``(B, N, 3)`` centred votes; mask: ``(B, N)`` valid votes, at least one per set.
+
+    Returns:
+        ``(B, 3)`` modes (centred), ``(B,)`` their densities, ``(B,)`` whether every seed
+        stopped, and the iterations run.
+    """
+    num_sets, num_votes, _ = votes.shape
+    seed_idx, seed_valid = _seed_indices(mask, max_seeds)
+    num_seeds = seed_idx.shape[1]
+    ops = _kernel_operands(votes, mask, bandwidth)
+    workspace = torch.empty(
+        max(min(int(max_kernel_elements), num_sets * num_seeds * num_votes), num_votes),
+        dtype=votes.dtype,
+        device=votes.device,
+    )
+    seeds = votes.gather(1, seed_idx[..., None].expand(-1, -1, 3))
+    ends, unconverged, iterations = _shift_seeds(
+        ops, seeds, seed_valid, bandwidth, max_iter, tol, float(prune_ratio), workspace
+    )
+    density = _kernel_sums(ends, ops, bandwidth, workspace)[..., 3]
+    density = torch.where(seed_valid, density, -torch.inf)
+    best = density.argmax(dim=1)
+    mode = ends.gather(1, best[:, None, None].expand(-1, 1, 3)).squeeze(1)
+    return mode, density.gather(1, best[:, None]).squeeze(1), ~unconverged.any(dim=1), iterations
+
+
 @torch.no_grad()
 def mean_shift(
     votes: torch.Tensor,
@@ -309,6 +401,7 @@ def mean_shift(
     inlier_radius: float | None = None,
     prune_ratio: float = 0.01,
     max_kernel_elements: int = DEFAULT_MAX_KERNEL_ELEMENTS,
+    bucket_overhead: float | None = None,
 ) -> MeanShiftResult:
     """Densest Gaussian-kernel mode of every vote set, all sets and seeds at once.
 
@@ -335,6 +428,11 @@ def mean_shift(
             density is below ``1 / prune_ratio`` is ever pruned.
         max_kernel_elements: Most ``seeds x votes`` kernel weights held at once (memory bound);
             bigger problems are split into chunks of sets and seeds with the same result.
+        bucket_overhead: On the CPU, sets are run in buckets of similar size so that a small set
+            is not padded to the largest one's votes and seeds (:func:`_size_buckets`): the cost
+            of one more bucket, in kernel weights per iteration (None: ``DEFAULT_BUCKET_OVERHEAD``).
+            ``math.inf`` runs all sets in one batch (as on other devices, where padding costs
+            little and calls much).
 
     Returns:
         A :class:`MeanShiftResult`, always batched (``B = 1`` for an ``(N, 3)`` input), on the
@@ -343,6 +441,10 @@ def mean_shift(
     bandwidth, tol, inlier_radius = _check_scalars(
         bandwidth, max_iter, tol, max_seeds, inlier_radius, prune_ratio
     )
+    if bucket_overhead is None:
+        bucket_overhead = DEFAULT_BUCKET_OVERHEAD
+    if isinstance(bucket_overhead, bool) or not isinstance(bucket_overhead, (int, float)) or not bucket_overhead >= 0:
+        raise ValueError(f"bucket_overhead must be a number >= 0 (math.inf: one batch), got {bucket_overhead!r}")
     if (
         isinstance(max_kernel_elements, bool)
         or not isinstance(max_kernel_elements, (int, np.integer))
@@ -359,30 +461,24 @@ def mean_shift(
     origin = zero_padded.sum(dim=1) / counts.clamp_min(1)[:, None].to(batched.dtype)
     centred = torch.where(mask[..., None], batched - origin[:, None, :], 0.0)
 
-    seed_idx, seed_valid = _seed_indices(mask, max_seeds)
-    num_seeds = seed_idx.shape[1]
-    if num_seeds > 0:
-        ops = _kernel_operands(centred, mask, bandwidth)
-        workspace = torch.empty(
-            max(min(int(max_kernel_elements), num_sets * num_seeds * num_votes), num_votes),
-            dtype=batched.dtype,
-            device=batched.device,
-        )
-        seeds = centred.gather(1, seed_idx[..., None].expand(-1, -1, 3))
-        ends, unconverged, iterations = _shift_seeds(
-            ops, seeds, seed_valid, bandwidth, max_iter, tol, float(prune_ratio), workspace
-        )
-        density = _kernel_sums(ends, ops, bandwidth, workspace)[..., 3]
-        density = torch.where(seed_valid, density, -torch.inf)
-        best = density.argmax(dim=1)
-        mode_centred = ends.gather(1, best[:, None, None].expand(-1, 1, 3)).squeeze(1)
-        best_density = density.gather(1, best[:, None]).squeeze(1)
-        converged = valid & ~unconverged.any(dim=1)
-    else:  # no set has a valid vote
-        mode_centred = torch.zeros((num_sets, 3), dtype=batched.dtype, device=batched.device)
-        best_density = torch.zeros(num_sets, dtype=batched.dtype, device=batched.device)
-        converged = torch.zeros_like(valid)
-        iterations = 0
+    mode_centred = torch.zeros((num_sets, 3), dtype=batched.dtype, device=batched.device)
+    best_density = torch.zeros(num_sets, dtype=batched.dtype, device=batched.device)
+    converged = torch.zeros_like(valid)
+    iterations = 0
+    if bool(valid.any()):
+        # Valid votes first, in index order: a bucket then holds only its largest set's width.
+        valid_first = torch.argsort((~mask).to(torch.int8), dim=1, stable=True)
+        overhead = bucket_overhead if batched.device.type == "cpu" else math.inf
+        for sets, width in _size_buckets(counts.tolist(), max_seeds, overhead):
+            rows = torch.tensor(sets, device=batched.device)
+            cols = valid_first[rows, :width]
+            votes_b = centred[rows[:, None], cols]
+            mask_b = mask[rows[:, None], cols]
+            mode_b, density_b, converged_b, iterations_b = _densest_modes(
+                votes_b, mask_b, bandwidth, max_iter, tol, max_seeds, prune_ratio, max_kernel_elements
+            )
+            mode_centred[rows], best_density[rows], converged[rows] = mode_b, density_b, converged_b
+            iterations = max(iterations, iterations_b)
     dist = (centred - mode_centred[:, None, :]).norm(dim=-1)
     inliers = mask & (dist <= inlier_radius) & valid[:, None]
     modes = torch.where(valid[:, None], mode_centred + origin, torch.nan)
