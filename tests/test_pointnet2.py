@@ -7,6 +7,7 @@ import pytest
 import torch
 from scipy.spatial import cKDTree
 
+from mv6d.model import cpu_kernels
 from mv6d.model.config import SetAbstractionConfig
 from mv6d.model.pointnet2 import (
     FeaturePropagation,
@@ -72,6 +73,32 @@ def test_cpu_fps_equals_the_torch_loop(B: int, N: int, npoint: int, scale: float
     assert cpu.dtype == torch.int64 and cpu.shape == (B, npoint)
     assert torch.equal(cpu, _farthest_point_sample_torch(xyz, npoint, starts))
     assert torch.equal(cpu[:, 0], starts)
+
+
+@pytest.mark.parametrize(
+    "B,N,npoint,scale,grid",
+    [(1, 6144, 1536, 0.6, 0), (2, 3072, 768, 0.6, 0), (3, 500, 500, 1.0, 30), (2, 300, 300, 50.0, 4), (1, 7, 5, 1e-3, 0),
+     (1, 1, 1, 1.0, 0), (2, 4099, 1025, 0.6, 0)],
+)  # fmt: skip
+def test_compiled_fps_equals_the_torch_loop(B: int, N: int, npoint: int, scale: float, grid: int) -> None:
+    """The numba loop (the CPU default for float32) picks the torch loop's points, ties and
+    duplicates included, on sizes that are and are not multiples of the vector width."""
+    pytest.importorskip("numba")
+    if torch.backends.cpu.get_cpu_capability() in ("AVX2", "AVX512"):
+        assert cpu_kernels.available(), "numba's fused multiply-adds should match torch's kernels here"
+    if not cpu_kernels.available():
+        pytest.skip(f"torch's CPU kernels ({torch.backends.cpu.get_cpu_capability()}) round otherwise: the torch loop runs")
+    xyz = _cloud(B, N, seed=N + grid + 1, dtype=torch.float64) * scale
+    if grid:
+        xyz = torch.round(xyz * grid / scale) * (scale / grid)
+    xyz = xyz.float()
+    starts = torch.randint(N, (B,), generator=torch.Generator().manual_seed(N))
+    planes = xyz.transpose(1, 2).contiguous().numpy()
+    got = torch.from_numpy(cpu_kernels.farthest_point_sample_numba(planes, starts.numpy(), npoint))
+    assert torch.equal(got, _farthest_point_sample_torch(xyz, npoint, starts))
+    # farthest_point_sample takes this path for finite float32 CPU clouds (first point 0).
+    zeros = torch.zeros(B, dtype=torch.int64)
+    assert torch.equal(farthest_point_sample(xyz, npoint), _farthest_point_sample_torch(xyz, npoint, zeros))
 
 
 def test_fps_with_non_finite_points_uses_the_torch_loop() -> None:

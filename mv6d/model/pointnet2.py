@@ -11,7 +11,8 @@ distances between every query and every point, in chunks of queries holding at m
 36,864 points of three views and 6,144 centroids that would be 0.9 GB of float32 per sample,
 plus the sort keys). On the CPU (finite points, at least :data:`KDTREE_MIN_DISTANCES`
 distances) scipy's KD-tree lists the candidates and only their distances are computed;
-farthest point sampling keeps torch's arithmetic but drives its loop from numpy. Each CPU path
+farthest point sampling runs as one compiled loop with torch's arithmetic
+(:mod:`mv6d.model.cpu_kernels`, numba), else drives torch's kernels from numpy. Each CPU path
 returns exactly the indices of the device-independent one (the tests compare them).
 
 Distances are computed coordinate by coordinate (:func:`_square_distance`), the same arithmetic
@@ -27,6 +28,7 @@ import torch
 from scipy.spatial import cKDTree
 from torch import nn
 
+from mv6d.model import cpu_kernels
 from mv6d.model.config import SetAbstractionConfig
 
 __all__ = [
@@ -129,6 +131,9 @@ def farthest_point_sample(
     _check_npoint(npoint, N)
     starts = _start_indices(B, N, xyz.device, generator)
     if xyz.device.type == "cpu" and bool(torch.isfinite(xyz).all()):
+        if xyz.dtype == torch.float32 and cpu_kernels.available():
+            planes = xyz.detach().transpose(1, 2).contiguous().numpy()
+            return torch.from_numpy(cpu_kernels.farthest_point_sample_numba(planes, starts.numpy(), npoint))
         return _farthest_point_sample_cpu(xyz, npoint, starts)
     return _farthest_point_sample_torch(xyz, npoint, starts)
 
