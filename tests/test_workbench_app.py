@@ -315,6 +315,21 @@ def test_metrics_markdown_lists_every_object(result):
     assert "Summary" in text and "Timings (ms)" in text and "Perturbation: none" in text
 
 
+def test_metrics_markdown_names_the_objects_a_live_frame_found(result, models):
+    """A frame without ground truth (a camera's) lists what was found, by name and obj_id."""
+    sc = result.scene
+    no_gt = dataclasses.replace(
+        sc, obj_ids=sc.obj_ids[:0], T_world_obj=sc.T_world_obj[:0], masks_visib=sc.masks_visib[:, :0], masks_full=sc.masks_full[:, :0]
+    )
+    live = dataclasses.replace(result, results=[], scene=no_gt)
+    found = sorted(o for o, t in result.trace.objects.items() if t.found)
+    assert found, "the shipped network finds objects in the test scene"
+    names = {m.obj_id: m.name for m in models}
+    text = metrics_markdown(live, names=names)
+    assert f"(no ground truth): {len(found)} objects found: " + ", ".join(f"{names[o]} ({o})" for o in found) in text
+    assert f"obj_id {found[0]}" in metrics_markdown(live)  # without names: the ids
+
+
 # -- the app on a real viser server (no browser) ------------------------------------------------------
 
 

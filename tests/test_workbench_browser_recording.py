@@ -5,6 +5,7 @@ Chromium."""
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -45,6 +46,7 @@ def test_a_recording_plays_in_the_browser(tmp_path, models, renderer):
             text = page.evaluate("document.body.innerText")
             assert "views [0, 1, 2]" in text and "(no ground truth)" in text
             found = int(text.split("(no ground truth): ")[1].split()[0])
+            assert re.search(r"objects found: \d{3}_[a-z_]+ \(\d+\)", text), text  # by name and obj_id
             page.wait_for_function("document.body.innerText.includes('cam-c')", timeout=30000, polling=250)
             text = page.evaluate("document.body.innerText")
             assert all(f"cam-{c}" in text for c in "abc"), text  # each camera's status line

@@ -91,8 +91,12 @@ def test_a_scene_written_into_the_watched_folder_is_run_once_and_shown(scene, pi
         assert wb.wait_idle(30)
         assert wb.last.scene.scene_id == 8 and wb.runs == runs and feed.arrived == [8, 12]
         assert _wait_until(lambda: "3 scenes" in wb.controls.frame_info.content, 10)  # the count follows
-        wb.go_to(12)  # and it can be navigated to
-        assert wb.wait_idle(30) and wb.last.scene.scene_id == 12
+        assert "**Paused**: scene 8 stays on screen; 1 newer not run." in feed.info.content
+        wb.go_to(3)  # it can be navigated
+        assert wb.wait_idle(30) and wb.last.scene.scene_id == 3
+        feed.follow.value = True  # back on: the newest frame at once, without waiting for another
+        assert _wait_until(lambda: wb.last is not None and wb.last.scene.scene_id == 12, 30)
+        assert "Paused" not in feed.info.content
     finally:
         wb.close()
     assert not feed._thread.is_alive() and not wb.worker._thread.is_alive()

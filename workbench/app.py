@@ -445,7 +445,7 @@ class Workbench:
                 return
             self.drawing.draw(self.state, result)
             if result is not self._painted:
-                self.controls.metrics.content = metrics_text(ran, result)
+                self.controls.metrics.content = metrics_text(ran, result, self.models)
                 self._painted = result
             self.controls.frame_info.content = self._frame_markdown(ran)
         self._ready.set()

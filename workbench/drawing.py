@@ -63,10 +63,11 @@ def object_names(scene: SceneRecord, models: Mapping[int, ObjectModel]) -> list[
     return [models[o].name for o in sorted(int(i) for i in scene.obj_ids) if o in models]
 
 
-def metrics_text(ran: WorkbenchState, result: SceneRun) -> str:
+def metrics_text(ran: WorkbenchState, result: SceneRun, models: Mapping[int, ObjectModel] | None = None) -> str:
     """The metrics panel of ``result``, run for the state ``ran``: the per-object table and a
-    line per camera dragged by hand (how far its given pose is from the unperturbed one)."""
-    text = metrics_markdown(result)
+    line per camera dragged by hand (how far its given pose is from the unperturbed one);
+    ``models`` name the objects of a live frame."""
+    text = metrics_markdown(result, names=None if models is None else {o: m.name for o, m in models.items()})
     base = base_camera_poses(result.scene, result.settings.cameras)
     lines = []
     for view, T in sorted(ran.pose_overrides().items()):

@@ -7,7 +7,7 @@ Nothing here knows viser: colours are ``uint8`` RGB, points are metres, poses ar
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import cv2
 import numpy as np
@@ -322,8 +322,10 @@ def _mm(x: float) -> str:
     return "miss" if not math.isfinite(x) else f"{x * 1000:.1f}"
 
 
-def metrics_markdown(result: SceneRun, threshold_m: float = 0.02) -> str:
-    """The metrics panel: per-object ADD, ADD-S, ADD(-S) in mm, pass/fail, summary, timings."""
+def metrics_markdown(result: SceneRun, threshold_m: float = 0.02, names: Mapping[int, str] | None = None) -> str:
+    """The metrics panel: per-object ADD, ADD-S, ADD(-S) in mm, pass/fail, summary, timings.
+
+    ``names`` (obj_id -> name) names the objects a live frame (no ground truth) found."""
     lines = [
         f"**Scene {result.scene.scene_id}**, views {list(result.view_list)} "
         f"(reference: view {result.view_list[0]})",
@@ -354,8 +356,9 @@ def metrics_markdown(result: SceneRun, threshold_m: float = 0.02) -> str:
         ]
     elif len(result.scene.obj_ids) == 0:  # a live frame: nothing to score, say what was found
         found = sorted(o for o, t in result.trace.objects.items() if t.found)
+        named = [f"{names[o]} ({o})" if names and o in names else f"obj_id {o}" for o in found]
         lines += ["", f"**Live frame** (no ground truth): {len(found)} objects found"
-                  + (f", obj_ids {', '.join(str(o) for o in found)}" if found else "")]  # fmt: skip
+                  + (": " + ", ".join(named) if found else "")]  # fmt: skip
     else:
         lines += ["", "No ground-truth object is visible in these views."]
     t = result.timings_ms

@@ -7,8 +7,10 @@ workbench's worker runs the latest state only, so frames that arrive while the m
 coalesce to the newest one: a slow model shows fewer frames, never a growing queue.
 
 - :class:`FolderFeed`: a watched folder (:class:`~workbench.sources.FolderSource`, the
-  workbench's dataset); each scene that becomes complete there joins the navigation's scene ids
-  and is shown (unless "watch: show new frames" is unchecked).
+  workbench's dataset), or the frames of cameras and recordings (``mv6d.live``); each scene that
+  becomes complete there joins the navigation's scene ids and is shown, unless "watch: show new
+  frames" (for cameras: "live (off: paused)") is unchecked: then the scene on screen stays, the
+  panel counts the newer ones, and checking it again shows the newest.
 - :class:`LiveFeed`: simulated moving cameras (:class:`~workbench.sources.SimulatedLiveSource`)
   started from the scene on screen; the checkbox "live: moving cameras" pauses and resumes it,
   and navigating to another scene pauses it (resuming starts again from that scene).
@@ -62,10 +64,22 @@ class FolderFeed:
         """Frame ids announced by the source, in arrival order."""
         self._arrival_s: collections.deque[float] = collections.deque(maxlen=10)
         self._stop = threading.Event()
+        self._latest: int | None = None
         gui = wb.server.gui
+        # Cameras and recordings (mv6d.live) are live or paused; a folder is watched.
+        label = "live (off: paused)" if hasattr(source, "status_text") else "watch: show new frames"
         with gui.add_folder("Live frames"):
-            self.follow = gui.add_checkbox("watch: show new frames", bool(follow))
+            self.follow = gui.add_checkbox(label, bool(follow))
             self.info = gui.add_markdown(f"Watching {source.name}: no new scene yet.")
+
+        @self.follow.on_update
+        def _(_: object) -> None:  # resuming shows the newest frame at once
+            latest = self._latest
+            if latest is not None:
+                self.info.content = self._describe(latest)
+                if self.follow.value and self.wb.state.scene_id != latest:
+                    self.wb.go_to(latest)
+
         wb.attach(self)
         self._thread = threading.Thread(target=self._loop, name="workbench-folder-feed", daemon=True)
         self._thread.start()
@@ -81,7 +95,7 @@ class FolderFeed:
                     if latest is not None and hasattr(self.source, "status_text"):
                         self.info.content = self._describe(latest)  # camera states age while nothing arrives
                     continue
-                latest = frame_id
+                latest = self._latest = frame_id
                 self.arrived.append(frame_id)
                 self._arrival_s.append(time.monotonic())
                 self.wb.refresh()  # the navigation reads the source's ids: show the new count
@@ -99,6 +113,10 @@ class FolderFeed:
         recent = list(self._arrival_s)
         if len(recent) >= 2 and recent[-1] > recent[0]:
             text += f" {(len(recent) - 1) / (recent[-1] - recent[0]):.2f} frames/s achieved."
+        if not self.follow.value:
+            shown = self.wb.state.scene_id
+            newer = sum(1 for i in ids if i > shown)
+            text += f"\n\n**Paused**: scene {shown} stays on screen; {newer} newer not run."
         status = getattr(self.source, "status_text", None)
         if callable(status):
             text += "\n\n" + "\n\n".join(f"`{line}`" for line in status().splitlines())

@@ -103,7 +103,10 @@ class ResNet(nn.Module):
         """
         if images.ndim != 4 or images.shape[1] != 3:
             raise ValueError(f"images must be (B, 3, H, W), got {tuple(images.shape)}")
-        x = self.maxpool(self.relu(self.bn1(self.conv1(images))))
+        x = self.relu(self.bn1(self.conv1(images)))
+        # Max pooling is several times faster on channels-last memory on the CPU (same values);
+        # the rest of the network stays on the contiguous layout.
+        x = self.maxpool(x.contiguous(memory_format=torch.channels_last)).contiguous()
         return self.layer4(self.layer3(self.layer2(self.layer1(x))))
 
 
