@@ -52,6 +52,7 @@ from pathlib import Path
 import torch
 from bench_model import IMPLS, pointnet_ops  # the sibling script (benchmarks/ is on sys.path)
 
+from mv6d.assets import SHIPPED_CHECKPOINT
 from mv6d.data.dataset import LoaderConfig, build_sample
 from mv6d.data.seeds import sample_seed_sequence
 from mv6d.data.format import SceneRecord, load_scene, load_split_json, scene_dir
@@ -63,7 +64,7 @@ from mv6d.train.checkpoint import load_model
 from mv6d.data.objects import ModelInfo, model_info
 
 REPO = Path(__file__).resolve().parents[1]
-DEFAULT_CHECKPOINT = REPO / "assets" / "checkpoints" / "mv6d_cpu_movingcam.pt"
+DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
 DEFAULT_DATA = REPO / "data" / "mv-ycb-movingcam"
 TARGET_3_VIEWS_S = 1.0
 """Goal: a 3-view scene end to end in at most 1 s on the CPU (cpu preset)."""
@@ -300,7 +301,7 @@ def main() -> None:
         f"{args.repeats} repeats; object network passes {infer_cfg.object_net_passes}, refiner steps "
         f"{infer_cfg.object_refine_steps}; baseline RSS {_max_rss_mb():.0f} MB"
     )
-    ppv = args.points_per_view or cfg.points_per_view
+    ppv = args.points_per_view or cfg.inference_points
     per_views = [bench_view_count(model, scenes, v, ppv, args.repeats, info, infer_cfg, impls) for v in sorted(args.views)]
     for impl in impls:
         print_table(f"CPU, cpu preset ({ppv} points per view), {impl} PointNet++ ops", [r[impl] for r in per_views])

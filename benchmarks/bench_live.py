@@ -24,6 +24,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
+from mv6d.assets import SHIPPED_CHECKPOINT  # noqa: E402
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -31,7 +33,7 @@ def main() -> None:
     parser.add_argument("--fps", type=int, default=2, help="recorded frame rate (the cameras' pace)")
     parser.add_argument("--points", type=int, default=None, help="points per view (default: the checkpoint's)")
     parser.add_argument("--real-time", action="store_true", help="play at the recorded pace (default: as fast as read)")
-    parser.add_argument("--checkpoint", type=Path, default=REPO / "assets" / "checkpoints" / "mv6d_cpu_movingcam.pt")
+    parser.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT)
     args = parser.parse_args()
 
     import torch

@@ -14,7 +14,9 @@ dense torch ops (``old``: :func:`pointnet_ops`) in one run, alternating them rep
 and prints the ratio; ``--points-per-view`` overrides the preset's.
 
 Run: ``python benchmarks/bench_model.py [--preset cpu] [--threads 2] [--repeats 5] [--profile]
-[--impl old|new|both] [--points-per-view P]``.
+[--impl old|new|both] [--points-per-view P] [--ops]``; ``--ops`` times each CPU op alone
+(farthest point sampling, ball query, three nearest neighbours, the centre voting's mean shift),
+the earlier form beside the current one, at 3 views x 2,048 points.
 """
 
 from __future__ import annotations
@@ -218,18 +220,98 @@ def profile_forward(preset: str, num_threads: int, num_views: int = 3) -> None:
     print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=20))
 
 
+def bench_ops(num_threads: int, repeats: int, points_per_view: int = 2048, num_views: int = 3) -> list[tuple[str, float, float]]:
+    """Each CPU op of ``pointnet_ops`` alone, earlier (``old``) and current (``new``) form, at the
+    first set-abstraction level of ``num_views`` x ``points_per_view`` points (a quarter kept as
+    centroids, the cpu preset's radii) and on a scene's centre-voting workload.
+
+    Returns:
+        ``(op, old median ms, new median ms)`` rows.
+    """
+    torch.set_num_threads(num_threads)
+    g = torch.Generator().manual_seed(0)
+    N = num_views * points_per_view
+    M = N // 4
+    xyz = torch.rand(1, N, 3, generator=g) * 0.6 + torch.tensor([-0.3, -0.3, 0.5])
+    centres = xyz[:, torch.randperm(N, generator=g)[:M]]
+    starts = torch.zeros(1, dtype=torch.int64)
+    radii, nsamples = (0.03, 0.06), (8, 16)
+    # Centre voting of one scene: 11 vote sets of very different sizes (clusters + 20% outliers).
+    sizes = (842, 502, 269, 246, 220, 213, 205, 95, 71, 68, 10)
+    votes = torch.zeros(len(sizes), max(sizes), 3)
+    mask = torch.zeros(len(sizes), max(sizes), dtype=torch.bool)
+    for i, n in enumerate(sizes):
+        inliers = torch.randn(n, 3, generator=g) * 0.01 + torch.rand(3, generator=g)
+        outliers = torch.rand(n, 3, generator=g) * 0.6 - 0.3 + inliers[0]
+        keep = torch.rand(n, generator=g) < 0.8
+        votes[i, :n] = torch.where(keep[:, None], inliers, outliers)
+        mask[i, :n] = True
+
+    def fps_new() -> None:
+        pointnet2.farthest_point_sample(xyz, M)
+
+    ops = (
+        (f"farthest point sampling, {N:,} -> {M:,} points", lambda: _torch_loop_fps(xyz, M), fps_new),
+        ("  the same, torch kernels driven from numpy (no numba)", lambda: _torch_loop_fps(xyz, M),
+         lambda: pointnet2._farthest_point_sample_cpu(xyz, M, starts)),
+        (f"ball query, {M:,} centres x {N:,} points, radii 0.03 / 0.06 m",
+         lambda: pointnet2._ball_query_multi_dense(radii, nsamples, xyz, centres),
+         lambda: pointnet2.ball_query_multi(radii, nsamples, xyz, centres)),
+        (f"three nearest neighbours of {N:,} points among {M:,}",
+         lambda: pointnet2._three_nn_dense(xyz, centres), lambda: pointnet2.three_nn(xyz, centres)),
+    )  # fmt: skip
+    rows = []
+    for name, old, new in ops:
+        times = _timed_pair(old, new, repeats)
+        rows.append((name, *times))
+    with pointnet_ops("old"):
+        meanshift.mean_shift(votes, mask)
+    old_ms, new_ms = [], []
+    for _ in range(repeats):
+        with pointnet_ops("old"):
+            start = time.perf_counter()
+            meanshift.mean_shift(votes, mask)
+            old_ms.append(time.perf_counter() - start)
+        start = time.perf_counter()
+        meanshift.mean_shift(votes, mask)
+        new_ms.append(time.perf_counter() - start)
+    rows.append((f"mean shift, centre voting: {len(sizes)} sets of {min(sizes)}-{max(sizes)} votes",
+                 1000 * statistics.median(old_ms), 1000 * statistics.median(new_ms)))  # fmt: skip
+    return rows
+
+
+def _timed_pair(old: Callable[[], None], new: Callable[[], None], repeats: int) -> tuple[float, float]:
+    """Median ms of ``old`` and ``new``, alternating, after a warm-up of each."""
+    old(), new()
+    times: dict[int, list[float]] = {0: [], 1: []}
+    for _ in range(repeats):
+        for i, fn in enumerate((old, new)):
+            start = time.perf_counter()
+            fn()
+            times[i].append(time.perf_counter() - start)
+    return 1000 * statistics.median(times[0]), 1000 * statistics.median(times[1])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--preset", default="cpu", choices=sorted(MODEL_PRESETS))
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--profile", action="store_true", help="print an operator profile instead")
+    parser.add_argument("--ops", action="store_true", help="time each CPU op alone, old and new, instead")
     parser.add_argument("--impl", default="new", choices=(*IMPLS, "both"), help="PointNet++ index ops")
     parser.add_argument("--points-per-view", type=int, default=None, help="default: the preset's")
     args = parser.parse_args()
     impls = IMPLS if args.impl == "both" else (args.impl,)
     if args.profile:
         profile_forward(args.preset, args.threads)
+        return
+    if args.ops:
+        ppv = args.points_per_view or 2048
+        print(f"CPU ops alone, {args.threads} thread(s), 3 views x {ppv:,} points, medians of {args.repeats}:")
+        print("| op | old (ms) | new (ms) | ratio |\n| --- | --: | --: | --: |")
+        for name, old_ms, new_ms in bench_ops(args.threads, args.repeats, ppv):
+            print(f"| {name} | {old_ms:.1f} | {new_ms:.1f} | {old_ms / new_ms:.1f}x |")
         return
     for name, counts in parameter_counts().items():
         parts = ", ".join(f"{k} {v / 1e6:.3f} M" for k, v in counts.items() if k != "total")

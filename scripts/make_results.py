@@ -2,7 +2,7 @@
 
 One command runs every evaluation and writes the page, its plots, and the JSON / BOP files:
 
-    OMP_NUM_THREADS=1 python scripts/make_results.py --jobs 2 --checkpoint assets/checkpoints/mv6d_cpu_movingcam.pt
+    OMP_NUM_THREADS=1 python scripts/make_results.py --jobs 2 --checkpoint assets/checkpoints/mv6d_cpu_both_textures.pt
 
 Each evaluation is a plain `mv6d eval` command (printed as it runs, and listed on the page), its
 JSON document and BOP CSV files going to ``--out`` (default ``out/results``, ignored by git).
@@ -32,6 +32,7 @@ import tyro
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))  # the mv6d package of this checkout, also when it is not installed
 
+from mv6d.assets import SHIPPED_CHECKPOINT  # noqa: E402
 from mv6d.eval.document import EvalDocument  # noqa: E402
 from mv6d.eval.results_page import ResultsInputs, checkpoint_summary, render_page  # noqa: E402
 from mv6d.io import write_json_atomic, write_text_atomic  # noqa: E402
@@ -73,7 +74,7 @@ EXPERIMENTS: tuple[Experiment, ...] = (
 
 @dataclass
 class Args:
-    checkpoint: Path = Path("assets/checkpoints/mv6d_cpu_movingcam.pt")
+    checkpoint: Path = SHIPPED_CHECKPOINT.relative_to(REPO)
     """Checkpoint to evaluate."""
     wigglecam_checkpoint: Path | None = None
     """Checkpoint for the two WiggleCam experiments (the paper trains one model per dataset, the
@@ -91,7 +92,7 @@ class Args:
     """Evaluations run at once, each a single-threaded process (2 on a 2-core machine halves the time)."""
     summary: Path | None = None
     """Also write the checkpoint's small evaluation JSON here (e.g.
-    assets/checkpoints/mv6d_cpu_movingcam.eval.json): the FixCam reports with 1 and 3 views and the
+    assets/checkpoints/mv6d_cpu_both_textures.eval.json): the FixCam reports with 1 and 3 views and the
     MovingCam ones with 1..4, read from the evaluations in --out."""
 
 

@@ -1,10 +1,14 @@
-"""Screenshot of the workbench in headless Chromium, for the README (docs/workbench.png).
+"""Screenshots of the workbench in headless Chromium, for the README (docs/workbench*.png).
 
 Starts ``python launch.py --scene SCENE`` on a free local port with the shipped checkpoint, waits
 until the page shows the scene's metrics, gives the 3D view time to draw (software WebGL is
-slow), and writes a PNG of the whole page:
+slow), and writes a PNG of the whole page. With ``--live``, the page plays a RealSense recording
+instead (``launch.py --recording``): three cameras of a rendered FixCam scene written with
+pyrealsense2's software device (``mv6d.live.recording.write_recording``), as a rig of real
+cameras would give, with no ground truth:
 
     python scripts/screenshot_workbench.py [--scene 42] [--out docs/workbench.png]
+    python scripts/screenshot_workbench.py --live --scene 9 --out docs/workbench_live.png
 
 Needs Debian's chromium and playwright (both installed by ``make setup``).
 """
@@ -15,6 +19,7 @@ import re
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +43,23 @@ class Args:
     """Seconds to let the 3D view draw after the metrics appear."""
     timeout_s: float = 300.0
     """Most seconds to wait for the server and for the scene (generating it the first time)."""
+    live: bool = False
+    """Show a 3-camera recording of FixCam scene SCENE played as live frames."""
+
+
+def _write_demo_recording(scene_id: int, folder: Path) -> None:
+    """Three cameras of a rendered FixCam scene, three frames, as a RealSense recording."""
+    from mv6d.data.models import load_object_models
+    from mv6d.data.synth.render import SceneRenderer
+    from mv6d.data.synth.scene import synthesize_scene
+    from mv6d.live.recording import write_recording
+
+    renderer = SceneRenderer()
+    try:
+        record = synthesize_scene("fixcam", scene_id, load_object_models(), renderer=renderer).to_record()
+    finally:
+        renderer.close()
+    write_recording(folder, [record] * 3, serials=["cam-a", "cam-b", "cam-c"])
 
 
 def _wait_for_url(proc: subprocess.Popen, timeout_s: float) -> str:
@@ -55,12 +77,21 @@ def _wait_for_url(proc: subprocess.Popen, timeout_s: float) -> str:
 
 
 def main(args: Args) -> None:
-    from playwright.sync_api import sync_playwright
-
     chromium = shutil.which("chromium")
     if chromium is None:
         raise SystemExit("Debian chromium is needed (apt-get install chromium)")
-    cmd = [sys.executable, "launch.py", "--scene", str(args.scene), "--port", "0"]
+    with tempfile.TemporaryDirectory(prefix="mv6d-screenshot-") as tmp:
+        if args.live:
+            _write_demo_recording(args.scene, Path(tmp) / "rec")
+            cmd = [sys.executable, "launch.py", "--recording", str(Path(tmp) / "rec"), "--port", "0"]
+        else:
+            cmd = [sys.executable, "launch.py", "--scene", str(args.scene), "--port", "0"]
+        _screenshot(args, cmd, "Live frame" if args.live else "Summary", chromium)
+
+
+def _screenshot(args: Args, cmd: list[str], ready_text: str, chromium: str) -> None:
+    from playwright.sync_api import sync_playwright
+
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
     try:
         url = _wait_for_url(proc, args.timeout_s)
@@ -69,7 +100,7 @@ def main(args: Args) -> None:
             page = browser.new_page(viewport={"width": args.width, "height": args.height})
             page.goto(url)
             page.wait_for_function(
-                "document.body.innerText.includes('Summary')", timeout=args.timeout_s * 1000, polling=500
+                f"document.body.innerText.includes('{ready_text}')", timeout=args.timeout_s * 1000, polling=500
             )
             page.wait_for_timeout(args.settle_s * 1000)
             # Chromium here has no GPU: close viser's "Software WebGL rendering detected" notice.

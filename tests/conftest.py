@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / "assets" / "checkpoints" / "mv6d_cpu_movingcam.pt"
+from mv6d.assets import SHIPPED_CHECKPOINT
 
 @pytest.fixture(autouse=True, scope="session")
 def _one_torch_thread():

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from eval_docs import document, obj
+from mv6d.assets import SHIPPED_CHECKPOINT
 from mv6d.eval.document import CheckpointSummary, EvalDocument, EvalRun, report_of_objects
 from mv6d.metrics import auc
 
@@ -84,7 +85,7 @@ def test_an_old_style_document_loads_with_its_reports_recomputed(tmp_path):
 
 
 def test_an_old_style_summary_fails_with_how_to_regenerate_it(tmp_path):
-    path = REPO / "assets" / "checkpoints" / "mv6d_cpu_movingcam.eval.json"
+    path = SHIPPED_CHECKPOINT.with_name(SHIPPED_CHECKPOINT.stem + ".eval.json")
     data = json.loads(path.read_text())
     rep = data["fixcam_test"]["views"]["3"]["report"]
     rep["all"]["adds_or_add_auc"] = rep["all"].pop("add_or_adds_auc")

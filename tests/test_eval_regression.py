@@ -2,7 +2,7 @@
 
 The pinned values in ``tests/data/eval_regression.json`` were computed by ``mv6d eval``'s
 ``evaluate_scenes`` on two generated FixCam scenes and one WiggleCam scene (nominal camera
-poses; the procedural texture set), for every method at the view counts below and with 10 mm of camera-pose noise. A change
+poses; the real texture set), for every method at the view counts below and with 10 mm of camera-pose noise. A change
 of structure (the run chain, the camera-pose model, the scoring rule) must reproduce them; a
 change that is MEANT to move them regenerates the file with
 
@@ -34,6 +34,7 @@ def _evaluate(root: Path) -> dict[str, list[dict]]:
     """``{case label: [per-object records]}`` of every case, scenes generated under ``root``."""
     import torch
 
+    from mv6d.assets import SHIPPED_CHECKPOINT
     from mv6d.data.camera_noise import CameraPoseNoise
     from mv6d.data.dataset import LoaderConfig
     from mv6d.data.generate import generate_dataset
@@ -45,16 +46,16 @@ def _evaluate(root: Path) -> dict[str, list[dict]]:
     from mv6d.train.checkpoint import load_model
 
     torch.set_num_threads(1)
-    model, cfg = load_model(Path(__file__).resolve().parents[1] / "assets/checkpoints/mv6d_cpu_movingcam.pt")
+    model, cfg = load_model(SHIPPED_CHECKPOINT)
     info = model_info(load_object_models())
     out: dict[str, list[dict]] = {}
     for rig, scenes, cameras, noise_mm, methods, counts in CASES:
         data = root / rig
         # The texture set is fixed, so that the generator's default may change without moving these.
-        generate_dataset(rig, scenes, data, workers=1, progress=False, textures="procedural")
+        generate_dataset(rig, scenes, data, workers=1, progress=False, textures="real")
         settings = MethodSettings(
             RunSettings(
-                loader=LoaderConfig(points_per_view=cfg.points_per_view),
+                loader=LoaderConfig(points_per_view=cfg.inference_points),
                 cameras=cameras,
                 noise=CameraPoseNoise(sigma_t_m=noise_mm / 1000.0),
             )

@@ -3,21 +3,20 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import torch
 
+from mv6d.assets import SHIPPED_CHECKPOINT
 from mv6d.model.config import model_config
 from mv6d.train.checkpoint import load_checkpoint, load_model
 
-CHECKPOINTS = Path(__file__).resolve().parents[1] / "assets" / "checkpoints"
+SUMMARY = SHIPPED_CHECKPOINT.with_name(SHIPPED_CHECKPOINT.stem + ".eval.json")
 
 
 def test_shipped_checkpoint_loads_and_runs():
-    path = CHECKPOINTS / "mv6d_cpu_movingcam.pt"
-    model, cfg = load_model(path, expected_cfg=model_config("cpu"))
-    data = load_checkpoint(path)  # weights_only=True inside
-    summary = json.loads((CHECKPOINTS / "mv6d_cpu_movingcam.eval.json").read_text())
+    model, cfg = load_model(SHIPPED_CHECKPOINT, expected_cfg=model_config("cpu"))
+    data = load_checkpoint(SHIPPED_CHECKPOINT)  # weights_only=True inside
+    summary = json.loads(SUMMARY.read_text())
     assert data["step"] == summary["step"]
     # It carries its object keypoint network and refiner (mv6d train-objects), and the optimiser
     # state of its point-wise training, so that training resumes.

@@ -17,13 +17,13 @@ import cv2
 import numpy as np
 import pytest
 
+from mv6d.assets import SHIPPED_CHECKPOINT
 from mv6d.data import format as fmt
 from mv6d.data.camera_noise import CameraPoseNoise
 from workbench.pipeline import ScenePipeline
 from workbench.sources import SceneSource
 
-REPO = Path(__file__).resolve().parents[1]
-CHECKPOINT = REPO / "assets" / "checkpoints" / "mv6d_cpu_movingcam.pt"
+CHECKPOINT = SHIPPED_CHECKPOINT
 SCENES = (9, 19)
 
 
@@ -143,7 +143,7 @@ def eval_json(dataset, model_and_info, out) -> Path:
     from mv6d.pipeline import RunSettings
 
     model, info = model_and_info
-    settings = MethodSettings(RunSettings(LoaderConfig(points_per_view=model.cfg.points_per_view)))
+    settings = MethodSettings(RunSettings(LoaderConfig(points_per_view=model.cfg.inference_points)))
     document = evaluate_scenes(model, dataset, list(SCENES), ["mv6d"], [3], info, settings,
                                checkpoint=str(CHECKPOINT), split="test", progress=False)  # fmt: skip
     return document.save(out / "failures.json")

@@ -31,6 +31,7 @@ from typing import Annotated, Literal
 
 import tyro
 
+from mv6d.assets import SHIPPED_CHECKPOINT
 from workbench.sources import RIGS, SceneError, SceneSource
 
 __all__ = [
@@ -47,7 +48,7 @@ __all__ = [
 ]
 
 REPO = Path(__file__).resolve().parents[1]
-DEFAULT_CHECKPOINT = REPO / "assets" / "checkpoints" / "mv6d_cpu_movingcam.pt"
+DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
 CACHE_SCENE_COUNT = 1000
 """Scene ids 0..999 can be generated into the cache (a bound that catches typos)."""
 DESCRIPTION = "MV6D workbench: run MV6D on a scene in the browser (viser), or export a PNG offscreen."

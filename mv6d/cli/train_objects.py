@@ -6,9 +6,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
+from mv6d.assets import SHIPPED_CHECKPOINT
+
 
 def train_objects(
-    checkpoint: Path = Path("assets/checkpoints/mv6d_cpu_movingcam.pt"),
+    checkpoint: Path = SHIPPED_CHECKPOINT,
     data: Path = Path("data/mv-ycb-movingcam"),
     extra_data: tuple[Path, ...] = (),
     out: Path = Path("runs/objects"),

@@ -40,6 +40,7 @@ import trimesh
 from scipy.spatial import ConvexHull, QhullError
 from scipy.spatial.distance import cdist
 
+from mv6d.assets import ASSETS_DIR
 from mv6d.io import write_json_atomic, write_text_atomic
 from mv6d.pose.keypoints import farthest_point_sampling, object_keypoints
 
@@ -58,16 +59,16 @@ YCB_OBJECTS: tuple[str, ...] = (
     "035_power_drill",
 )
 
-# mv6d/data/models.py -> repository root; the editable install keeps the package in the checkout.
-DEFAULT_MODELS_DIR: Path = Path(__file__).resolve().parents[2] / "assets" / "models"
+DEFAULT_MODELS_DIR: Path = ASSETS_DIR / "models"
 """The 11 objects as a BOP models folder with procedural vertex colours: geometry, metric points
 and keypoints for every metric, and the ``procedural`` texture set of the generator."""
-REAL_TEXTURES_DIR: Path = Path(__file__).resolve().parents[2] / "assets" / "ycb_google16k"
+REAL_TEXTURES_DIR: Path = ASSETS_DIR / "ycb_google16k"
 """The same 11 objects as the real textured YCB scans (google_16k tree): the ``real`` texture set."""
 TEXTURE_SETS: dict[str, Path] = {"real": REAL_TEXTURES_DIR, "procedural": DEFAULT_MODELS_DIR}
 """What the generator renders the objects with, by name (``mv6d generate --textures``)."""
-DEFAULT_TEXTURES = "procedural"
-"""The texture set scenes are rendered with unless a models folder is given."""
+DEFAULT_TEXTURES = "real"
+"""The texture set scenes are rendered with unless a models folder is given: the scanned YCB
+textures, which the paper's MV-YCB renders and the objects on a user's table have."""
 
 NUM_MODEL_POINTS = 3000  # metric points per model (YCB-Video's points.xyz has 2620)
 NUM_KEYPOINTS = 8

@@ -191,6 +191,22 @@ def _table_iii_all(doc: EvalDocument) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _points_text(model_config: Mapping[str, Any]) -> str:
+    """", trained on P points per view and run on Q": the point budgets stored with the model."""
+    trained = model_config.get("points_per_view")
+    if not trained:
+        return ""
+    run = model_config.get("inference_points_per_view") or trained
+    return f", trained on {trained:,} points per view and run on {run:,}"
+
+
+def _stage_data_text(ckpt: Mapping[str, Any]) -> str:
+    """", on `DATA` and `EXTRA`": the datasets of the checkpoint's last training stage."""
+    train_cfg = ckpt.get("train_config") or {}
+    roots = [r for r in (train_cfg.get("data"), *(train_cfg.get("extra_data") or ())) if r]
+    return ", on " + " and ".join(f"`{r}`" for r in roots) if roots else ""
+
+
 def _object_net_text(ckpt: Mapping[str, Any]) -> str:
     """The sentence on the checkpoint's object keypoint network, or "" when it has none."""
     info = (ckpt.get("extra") or {}).get("object_net")
@@ -275,9 +291,10 @@ def render_page(page: ResultsInputs) -> str:
         "`--skip-eval` only re-renders it from those JSON files.\n",
         "## What was measured, and how it differs from the paper's setup\n",
         f"- Checkpoint `{', '.join(checkpoints)}`. The shipped one is the `cpu` preset (1.24 M parameters, "
-        "1,024 points per view, half-resolution images), trained on CPU on MovingCam training scenes with 1-4 "
-        f"views in stages, each from the previous one's weights (`assets/checkpoints/README.md`); this file is "
-        f"step {step:,} of {planned:,} of its last stage.{_object_net_text(ckpt)} The paper's "
+        f"half-resolution images{_points_text(ckpt['model_config'])}), trained on CPU on MovingCam training "
+        f"scenes with 1-4 views in stages, each from the previous one's weights (`assets/checkpoints/README.md`); "
+        f"this file is step {step:,} of {planned:,} of its last stage{_stage_data_text(ckpt)}."
+        f"{_object_net_text(ckpt)} The paper's "
         f"network is the full-size one trained on {SCENES_PER_DATASET:,} scenes per dataset on GPUs.\n",
         *([_wigglecam_model_text(wiggle_ckpts[0], page.load_checkpoint(wiggle_ckpts[0]))] if wiggle_ckpts and main_ckpts else []),
         _inference_text(docs),
@@ -307,16 +324,19 @@ def render_page(page: ResultsInputs) -> str:
         "missed object counts as a failure at every threshold. ALL is pooled over all objects (as the papers "
         "report); per-class tables and the MEAN of classes are in the JSON documents and `mv6d eval`'s output.\n",
         "- The scenes come from this project's generator (`mv6d generate`), not the unpublished MV-YCB "
-        "datasets: same objects, rigs and camera intrinsics, our procedural textures and physics. The "
-        "shipped checkpoint saw only MovingCam TRAIN scenes, so every scene below is unseen (the FixCam and "
+        "datasets: same objects, rigs and camera intrinsics, our physics, and the texture set each dataset "
+        "records (`scripts/generate_datasets.sh` renders every dataset below with `real`, the scanned YCB "
+        "textures, as MV-YCB; the texture-robustness table's second one with `procedural`, symmetry-breaking "
+        "colours). The shipped checkpoint saw only MovingCam TRAIN scenes, so every scene below is unseen (the FixCam and "
         "WiggleCam layouts differ from MovingCam's; WiggleCam's test split is a tenth of its scenes, so all of "
         "them are used).\n",
-        "- The datasets were written by `mv6d generate`: `--rig movingcam --scenes 0:1000 --out "
-        "data/mv-ycb-movingcam` (the point-wise network trained on its 899 training scenes; Table III names the "
-        "test scenes it was run on, the object network's crops came from the training scenes of ids 0..499, the refiner's from all 899); "
+        "- The datasets were written by `mv6d generate` (`scripts/generate_datasets.sh`): `--rig movingcam "
+        "--scenes 0:1000 --out data/mv-ycb-movingcam` (Table III names the test scenes it was run on; the "
+        "checkpoint's training scenes are in `assets/checkpoints/README.md`); "
         "`--rig fixcam --out data/mv-ycb-fixcam` with only the test ids 9, 19, ..., 599 "
         "and 1009, 1019, ..., 1999 (a comma list for `--scenes`); `--rig fixcam --scenes 0:60 --out "
-        "data/mustshow-fixcam` and `--rig wigglecam --scenes 0:60 --out data/mustshow-wigglecam`.\n",
+        "data/mustshow-fixcam` and `--rig wigglecam --scenes 0:60 --out data/mustshow-wigglecam`; the same "
+        "FixCam test ids with `--textures procedural --out data/procedural/mv-ycb-fixcam`.\n",
     ]
 
     def commands(name: str) -> str:
@@ -564,7 +584,7 @@ def _discussion(page: ResultsInputs) -> str:
             f"All our numbers are below the paper's (FixCam mv6d: ADD(-S) AUC {m:.1f} vs {paper['add_or_adds_auc']:.1f}, ADD-S AUC "
             f"{ms:.1f} vs {paper['adds_auc']:.1f}, ADD(-S) < 2 cm {below:.1f}% vs {paper['add_or_adds_below_pct']:.1f}%). The gap lies in the checkpoint, not "
             "the protocol (the metric code is checked against brute-force references in "
-            "`tests/test_eval_metrics.py`): a 1.24 M-parameter network, 1,024 points per view, a few hours "
+            "`tests/test_eval_metrics.py`): a 1.24 M-parameter network trained on 1,024 points per view, a few hours "
             "of training on two CPU cores (`docs/experiments.md`), against the paper's full network trained "
             f"on {SCENES_PER_DATASET:,} scenes per dataset. "
             f"ADD-S, which forgives a wrong rotation about a symmetric-looking shape, reaches {ms:.1f}, "
