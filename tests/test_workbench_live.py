@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import re
 import time
 from pathlib import Path
 
@@ -97,6 +98,8 @@ def test_a_scene_written_into_the_watched_folder_is_run_once_and_shown(scene, pi
         feed.follow.value = True  # back on: the newest frame at once, without waiting for another
         assert _wait_until(lambda: wb.last is not None and wb.last.scene.scene_id == 12, 30)
         assert "Paused" not in feed.info.content
+        # The rates: frames arriving (8 and 12) and results reaching the screen (3, 8, 3).
+        assert re.search(r"Frames arrive at \d+\.\d\d/s, results drawn at \d+\.\d\d/s\.", feed.info.content), feed.info.content
     finally:
         wb.close()
     assert not feed._thread.is_alive() and not wb.worker._thread.is_alive()

@@ -20,6 +20,7 @@ guarded (``workbench.gui.guard_input``) and websockets from foreign pages are re
 
 from __future__ import annotations
 
+import collections
 import logging
 import threading
 import time
@@ -115,6 +116,9 @@ class Workbench:
         self.dataset_scene: SceneRecord | None = None
         """The last scene loaded from a source (a live feed starts from it)."""
         self.runs = 0
+        self.drawn_at: collections.deque[float] = collections.deque(maxlen=10)
+        """When each of the latest new results was first drawn (``time.monotonic``): the rate
+        that results reach the screen."""
         """Pipeline runs completed (successful ones)."""
         self.cancelled = 0
         """Runs abandoned because a newer state superseded them."""
@@ -447,6 +451,7 @@ class Workbench:
             if result is not self._painted:
                 self.controls.metrics.content = metrics_text(ran, result, self.models)
                 self._painted = result
+                self.drawn_at.append(time.monotonic())
             self.controls.frame_info.content = self._frame_markdown(ran)
         self._ready.set()
 

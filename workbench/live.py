@@ -42,6 +42,14 @@ log = logging.getLogger(__name__)
 _JOIN_S = 30.0  # a render or a scene load in flight finishes before its thread can stop
 
 
+def _rate(times: collections.deque[float]) -> float | None:
+    """Events per second over the times kept (None below two distinct times)."""
+    recent = list(times)
+    if len(recent) < 2 or recent[-1] <= recent[0]:
+        return None
+    return (len(recent) - 1) / (recent[-1] - recent[0])
+
+
 class FolderFeed:
     """Shows each scene that arrives in a watched folder (the workbench's current dataset)."""
 
@@ -110,9 +118,10 @@ class FolderFeed:
         (``mv6d.live``), each camera's state, frame age and dropped frames."""
         ids = self.source.frame_ids()
         text = f"Watching {self.source.name}: scene {frame_id} arrived ({len(ids)} scenes)."
-        recent = list(self._arrival_s)
-        if len(recent) >= 2 and recent[-1] > recent[0]:
-            text += f" {(len(recent) - 1) / (recent[-1] - recent[0]):.2f} frames/s achieved."
+        rates = [f"{name} {rate:.2f}/s" for name, rate in (("frames arrive at", _rate(self._arrival_s)),
+                 ("results drawn at", _rate(self.wb.drawn_at))) if rate is not None]  # fmt: skip
+        if rates:
+            text += " " + ", ".join(rates).capitalize() + "."
         if not self.follow.value:
             shown = self.wb.state.scene_id
             newer = sum(1 for i in ids if i > shown)
