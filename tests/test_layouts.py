@@ -112,10 +112,20 @@ def test_missing_world_poses_need_an_anchor(tmp_path, fixtures):
     for camera in cameras.values():
         del camera["cam_R_w2c"], camera["cam_t_w2c"]
     (scene / "scene_camera.json").write_text(json.dumps(cameras))
-    with pytest.raises(ValueError, match="no world camera poses.*anchor_obj_id"):
+    with pytest.raises(ValueError, match="no world camera poses.*--anchor-obj-id ID, anchor_obj_id=ID"):
         open_dataset(video).load(0)
     anchored = open_dataset(video, anchor_obj_id=15).load(0)  # the drill, static, defines the world
     assert anchored.num_views == 5
+    # The command lines take it as --anchor-obj-id: show-scene, and the workbench's source.
+    from mv6d.cli.show_scene import show_scene
+    from workbench.launcher import open_source
+
+    with pytest.raises(SystemExit, match="--anchor-obj-id"):
+        show_scene(video, scene=0, out=tmp_path / "sheet.png")
+    assert show_scene(video, scene=0, out=tmp_path / "sheet.png", anchor_obj_id=15) == 0
+    assert (tmp_path / "sheet.png").stat().st_size > 0
+    source = open_source(video, "movingcam", 0, anchor_obj_id=15)
+    assert source.load(0).num_views == 5
 
 
 def test_mixed_aspect_ratios_are_refused_naming_the_file(tmp_path, fixtures):

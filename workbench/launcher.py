@@ -68,6 +68,8 @@ class LaunchOptions:
     """dataset root: an MV-YCB root (mv6d generate) or a BOP root (train_pbr/, test/, ...)"""
     layout: Literal["mv-ycb", "bop-pbr", "bop-video", "bop-multisensor"] | None = None
     """layout of --data (default: recognised from its files)"""
+    anchor_obj_id: Annotated[int | None, tyro.conf.arg(metavar="ID")] = None
+    """bop-video scenes without world camera poses: obj_id of a static object whose frame is the world"""
     rig: Literal["fixcam", "wigglecam", "movingcam"] = "movingcam"
     """rig of the cached dataset"""
     checkpoint: Path = DEFAULT_CHECKPOINT
@@ -145,7 +147,9 @@ def parse_views(text: str | None) -> tuple[int, ...] | None:
     return views
 
 
-def open_source(data: Path | None, rig: str, scene_id: int, layout: str | None = None) -> SceneSource:
+def open_source(
+    data: Path | None, rig: str, scene_id: int, layout: str | None = None, anchor_obj_id: int | None = None
+) -> SceneSource:
     """The scene source of the command line; LaunchError for a bad folder or scene id.
 
     Without ``data``: the cache folder of ``rig`` (scene ids 0..``CACHE_SCENE_COUNT - 1``,
@@ -161,7 +165,7 @@ def open_source(data: Path | None, rig: str, scene_id: int, layout: str | None =
     if not data.is_dir():
         raise LaunchError(f"no dataset folder {data} (generate one with `mv6d generate --out {data}`, or omit --data)")
     try:
-        source = SceneSource(data, name=data.name or str(data), layout=layout)
+        source = SceneSource(data, name=data.name or str(data), layout=layout, anchor_obj_id=anchor_obj_id)
     except ValueError as exc:
         raise LaunchError(_one_line(exc)) from None
     if source.dataset is not None:
@@ -199,13 +203,15 @@ def _explain_broken_scene(data: Path, scene_id: int) -> None:
     raise LaunchError(f"scene {scene_id} in {path} is incomplete (a file of scene_gt_info.json, mask/ or mask_visib/ is missing)")
 
 
-def dataset_sources(data: Path | None, rig: str, scene_id: int, layout: str | None = None) -> dict[str, SceneSource]:
+def dataset_sources(
+    data: Path | None, rig: str, scene_id: int, layout: str | None = None, anchor_obj_id: int | None = None
+) -> dict[str, SceneSource]:
     """The sources of the app's dataset selector, by name, the one to start on first.
 
     Without ``data``: the cache folder of every rig (``rig`` first), each generating missing
     scenes on demand. With ``data``: just that dataset.
     """
-    first = open_source(data, rig, scene_id, layout)
+    first = open_source(data, rig, scene_id, layout, anchor_obj_id)
     if data is not None:
         return {first.name: first}
     sources = {rig: first}
@@ -495,7 +501,7 @@ def _run(options: LaunchOptions) -> int:
         serve = _serve_watch if options.watch is not None else _serve_recording if options.recording is not None else _serve_realsense
         return serve(options, pipeline, models, views, noise)
     scene_id = 42 if options.scene is None else options.scene
-    sources = dataset_sources(options.data, options.rig, scene_id, options.layout)
+    sources = dataset_sources(options.data, options.rig, scene_id, options.layout, options.anchor_obj_id)
     model, _cfg = load_checkpoint_or_fail(options.checkpoint)
     scene = _load(next(iter(sources.values())), scene_id)
     if views is not None and max(views) >= scene.num_views:

@@ -176,7 +176,12 @@ class SceneSource:
     """
 
     def __init__(
-        self, root: Path | str, split: str | None = None, name: str | None = None, layout: str | None = None
+        self,
+        root: Path | str,
+        split: str | None = None,
+        name: str | None = None,
+        layout: str | None = None,
+        anchor_obj_id: int | None = None,
     ) -> None:
         """Index the dataset at ``root``.
 
@@ -186,6 +191,8 @@ class SceneSource:
             split: "train" or "test" to list only that split's scenes; None: both.
             name: shown by the app's dataset selector; default "dataset ROOT_NAME (split)".
             layout: the layout of ``root``; None recognises it.
+            anchor_obj_id: for ``bop-video`` scenes without world camera poses, a static object
+                whose frame is the world.
 
         Raises:
             ValueError: ``root`` is not a directory, ``split`` is not one of the splits, or the
@@ -197,7 +204,7 @@ class SceneSource:
         if split not in (None, "train", "test"):
             raise ValueError(f"split must be None, 'train' or 'test', got {split!r}")
         default = f"dataset {root.name}" + (f" ({split})" if split else "")
-        dataset = open_dataset(root, layout)
+        dataset = open_dataset(root, layout, anchor_obj_id=anchor_obj_id)
         self._setup(default if name is None else str(name), root, _dataset_rig(root), split, False)
         # an MV-YCB root lists its complete scenes (it may be half generated); others their index
         self.dataset = None if isinstance(dataset, MvYcbLayout) else dataset

@@ -22,6 +22,7 @@ def eval_checkpoint(
     data: Path,
     split: Literal["train", "test", "all"] = "test",
     layout: Literal["mv-ycb", "bop-pbr", "bop-video", "bop-multisensor"] | None = None,
+    anchor_obj_id: int | None = None,
     views: str = "3",
     method: str = "mv6d",
     cameras: Literal["true", "nominal"] = "true",
@@ -52,6 +53,9 @@ def eval_checkpoint(
         data: Dataset root: an MV-YCB root (``mv6d generate``) or a BOP root (train_pbr/, test/, ...).
         split: Scenes of split.json (a BOP root: its test*/val* or train* folders): test, train or all.
         layout: The layout of --data (mv6d/data/layouts.py); default: recognised from its files.
+        anchor_obj_id: For bop-video scenes without world camera poses (cam_R_w2c / cam_t_w2c in
+            scene_camera.json, as YCB-V's test videos): the obj_id of a static object whose frame
+            is the world.
         views: View counts, comma separated, e.g. 3 or 1,2,3,4 (Table III layout).
         method: Methods, comma separated: mv6d, pvn3d, cosypose, cosypose-unknown (camera poses estimated from the objects), mv6d-unknown (mv6d fused with those estimated poses).
         cameras: Camera poses given to every method: true, or the scenes' nominal ones (WiggleCam).
@@ -100,7 +104,7 @@ def eval_checkpoint(
     from mv6d.data.layouts import open_dataset
 
     try:
-        dataset = open_dataset(data, layout)
+        dataset = open_dataset(data, layout, anchor_obj_id=anchor_obj_id)
     except ValueError as exc:
         raise SystemExit(f"mv6d eval: {exc}") from None
     print(f"{data}: {dataset.describe()}")

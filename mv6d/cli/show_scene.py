@@ -12,6 +12,7 @@ def show_scene(
     scene: int = 0,
     out: Path = Path("sheet.png"),
     layout: Literal["mv-ycb", "bop-pbr", "bop-video", "bop-multisensor"] | None = None,
+    anchor_obj_id: int | None = None,
 ) -> int:
     """Write a contact sheet of a scene: each view's RGB, depth colour-mapped, masks with names.
 
@@ -20,13 +21,16 @@ def show_scene(
         scene: Scene id.
         out: PNG file to write.
         layout: The layout of the dataset (mv6d/data/layouts.py); default: recognised.
+        anchor_obj_id: For bop-video scenes without world camera poses (cam_R_w2c / cam_t_w2c in
+            scene_camera.json, as YCB-V's test videos): the obj_id of a static object whose frame
+            is the world.
     """
     from mv6d.data.contact_sheet import save_contact_sheet
     from mv6d.data.layouts import open_dataset
     from mv6d.data.models import load_object_models
 
     try:
-        data = open_dataset(dataset, layout)
+        data = open_dataset(dataset, layout, anchor_obj_id=anchor_obj_id)
         print(f"{dataset}: {data.describe()}")
         if scene not in data.scene_ids("all"):
             ids = data.scene_ids("all")

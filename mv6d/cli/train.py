@@ -12,6 +12,7 @@ def train(
     data: Path = Path("data/mv-ycb-fixcam"),
     extra_data: tuple[Path, ...] = (),
     layout: Literal["mv-ycb", "bop-pbr", "bop-video", "bop-multisensor"] | None = None,
+    anchor_obj_id: int | None = None,
     out: Path = Path("runs/fixcam"),
     steps: int = 10000,
     resume: bool = False,
@@ -51,6 +52,8 @@ def train(
         config: Network preset: "paper" (the paper's sizes, for GPUs) or "cpu" (small).
         data: Dataset root: written by ``mv6d generate``, or a BOP root (train_pbr/, test/, ...).
         layout: The layout of DATA and EXTRA_DATA (mv6d/data/layouts.py); default: recognised.
+        anchor_obj_id: For bop-video scenes without world camera poses (cam_R_w2c / cam_t_w2c):
+            the obj_id of a static object whose frame is the world.
         extra_data: More dataset roots of the same rig whose training scenes join DATA's (e.g.
             the same rig rendered with the other texture set); evaluation reads DATA only.
         out: Run folder; it must not hold a checkpoint unless --resume is given.
@@ -120,7 +123,7 @@ def train(
     try:
         cfg = TrainConfig(
             data=Path(data), extra_data=tuple(Path(p) for p in extra_data), out=Path(out), model=config, steps=steps, base_lr=base_lr, max_lr=max_lr,
-            cycle_steps=cycle_steps, base_batch_size=batch_size, view_counts=view_counts, layout=layout,
+            cycle_steps=cycle_steps, base_batch_size=batch_size, view_counts=view_counts, layout=layout, anchor_obj_id=anchor_obj_id,
             points_per_view=points_per_view, augment=augment, camera_poses=camera_poses, models_dir=models,
             eval_every=eval_every, eval_scenes=eval_scenes, checkpoint_every=checkpoint_every, log_every=log_every,
             num_workers=num_workers, seed=seed, init_from=None if init_from is None else Path(init_from),

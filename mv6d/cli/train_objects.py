@@ -30,6 +30,7 @@ def train_objects(
     leak_max: float = 0.15,
     cut_prob: float = 0.0,
     amp: Literal["none", "bf16"] = "none",
+    anchor_obj_id: int | None = None,
     progress: bool = True,
 ) -> int:
     """Train an object keypoint network (``mv6d.model.object_keypoints``) on ground-truth crops
@@ -69,6 +70,8 @@ def train_objects(
         cut_prob: Crop jitter: probability that a crop loses every point on one side of a random
             plane (up to half of them), as a weak segmentation gives a face to another class.
         amp: ``bf16``: train under CPU bfloat16 autocast (faster where the CPU has native bf16).
+        anchor_obj_id: For bop-video scenes without world camera poses (cam_R_w2c / cam_t_w2c):
+            the obj_id of a static object whose frame is the world.
         progress: Show progress bars.
     """
     import json
@@ -98,7 +101,7 @@ def train_objects(
         train_cfg = ObjectTrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, amp=amp)
         jitter = CropJitter(keep_min=keep_min, leak_max=leak_max, cut_prob=cut_prob)
         roots = (Path(data), *(Path(p) for p in extra_data))
-        opened = [open_dataset(root) for root in roots]
+        opened = [open_dataset(root, anchor_obj_id=anchor_obj_id) for root in roots]
         splits = [{s: d.scene_ids(s) for s in ("train", "test")} for d in opened]
         for root, root_split in zip(roots, splits):
             if not root_split["train"]:

@@ -109,8 +109,8 @@ def _camera_poses(
             if "cam_R_w2c" not in cam or "cam_t_w2c" not in cam:
                 raise ValueError(
                     f"{scene_path}: image {im} has no world camera poses (cam_R_w2c / cam_t_w2c in "
-                    "scene_camera.json); pass anchor_obj_id=<a static object's id> to define the world "
-                    "by that object"
+                    "scene_camera.json); give a static object's id (--anchor-obj-id ID, anchor_obj_id=ID in the "
+                    "API) to define the world by that object"
                 )
             poses.append(invert_transform(pose_from_bop(cam["cam_R_w2c"], cam["cam_t_w2c"])))
         else:

@@ -117,6 +117,9 @@ class TrainConfig:
     ``dataset_info.json``, ``train/``, ``test/``) or a BOP root."""
     layout: str | None = None
     """The layout of ``data`` (``mv6d.data.layouts.LAYOUTS``); None recognises it."""
+    anchor_obj_id: int | None = None
+    """For ``bop-video`` scenes without world camera poses: a static object whose frame is the
+    world (``mv6d.data.layouts.open_dataset``)."""
     extra_data: tuple[Path, ...] = ()
     """More dataset roots whose training scenes join ``data``'s (e.g. the same rig rendered with
     the other texture set, so that the network learns the objects rather than one look); each
@@ -306,12 +309,12 @@ def resolve_config(cfg: TrainConfig) -> TrainConfig:
         ValueError: the data folder or its split.json is missing, or the rig is unknown.
     """
     data = Path(cfg.data)
-    dataset = open_dataset(data, cfg.layout)
+    dataset = open_dataset(data, cfg.layout, anchor_obj_id=cfg.anchor_obj_id)
     cameras = dataset_num_cameras(dataset)
     for extra in cfg.extra_data:
         if not Path(extra).is_dir():
             raise ValueError(f"extra data folder {extra} does not exist")
-        extra_cameras = dataset_num_cameras(Path(extra), cfg.layout)
+        extra_cameras = dataset_num_cameras(open_dataset(extra, cfg.layout, anchor_obj_id=cfg.anchor_obj_id))
         if extra_cameras != cameras:
             raise ValueError(
                 f"extra data folder {extra} has {extra_cameras} cameras per scene, "
@@ -558,7 +561,7 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
 
     # data: training items, this rank's share of the batches, evaluation items
     # opened once: a BOP root is indexed by reading every chunk's tables
-    datasets = [open_dataset(root, cfg.layout) for root in (cfg.data, *cfg.extra_data)]
+    datasets = [open_dataset(root, cfg.layout, anchor_obj_id=cfg.anchor_obj_id) for root in (cfg.data, *cfg.extra_data)]
     num_cameras = dataset_num_cameras(datasets[0])
     view_lists, redraw = view_lists_for(num_cameras, cfg.view_counts)
     loader_cfg = LoaderConfig(
