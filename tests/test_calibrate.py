@@ -313,6 +313,44 @@ def test_cli_end_to_end(rig_captures, tmp_path, capsys):
     assert not list(tmp_path.glob(".rig2.json*"))
 
 
+def test_calibration_from_a_recording_of_the_board(rig_captures, tmp_path, capsys):
+    """``--recording``: the captures and the intrinsics come from RealSense recordings of the
+    cameras (written with pyrealsense2's software device); the poses as from PNG captures, and
+    ``--export-captures`` writes an --images folder that calibrates the same."""
+    pytest.importorskip("pyrealsense2", reason="pyrealsense2 (the realsense extra) is not installed")
+    from mv6d.live.recording import write_camera_recording
+
+    rec = tmp_path / "rec"
+    for serial, frames in rig_captures.items():
+        rgb = np.stack([np.repeat(f[..., None], 3, axis=2) for f in frames])
+        depth = np.full(rgb.shape[:3], 0.6, np.float32)
+        write_camera_recording(rec / f"{serial}.db3", serial, rgb, depth, INTRINSICS[serial])
+    out, export = tmp_path / "rig.json", tmp_path / "exported"
+    assert calibrate(recording=rec, every=1, out=out, export_captures=export) == 0
+    printed = capsys.readouterr().out
+    assert "camera 303: 4 captures from" in printed and "4 captures used, 0 rejected" in printed
+    calib = load_calibration(out)
+    assert_rig_recovered(calib, np.eye(4))
+    for serial, k in INTRINSICS.items():  # the stream profiles' intrinsics
+        got = calib.cameras[serial].intrinsics
+        assert (got.fx, got.fy, got.cx, got.cy, got.width, got.height) == pytest.approx((k.fx, k.fy, k.cx, k.cy, k.width, k.height))
+    assert sorted(p.name for p in (export / "101").iterdir()) == ["000.png", "001.png", "002.png", "003.png"]
+    again = tmp_path / "again.json"
+    assert calibrate(images=export, intrinsics=export / "intrinsics.json", out=again) == 0
+    assert_rig_recovered(load_calibration(again), np.eye(4))
+    # every second frame, at most one capture: fewer captures, still a pose each
+    assert calibrate(recording=rec, every=2, max_captures=1, out=tmp_path / "one.json") == 0
+    assert "camera 101: 1 captures from" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="--recording brings its own captures"):
+        calibrate(recording=rec, images=export, out=tmp_path / "x.json")
+    with pytest.raises(SystemExit, match="--export-captures writes the captures of a --recording"):
+        calibrate(images=export, intrinsics=export / "intrinsics.json", export_captures=export, out=tmp_path / "x.json")
+    with pytest.raises(SystemExit, match=r"--recording .*empty: recording folder .* holds no recording"):
+        (tmp_path / "empty").mkdir()
+        calibrate(recording=tmp_path / "empty", out=tmp_path / "x.json")
+    assert not (tmp_path / "x.json").exists()
+
+
 def test_cli_bad_input_exits_2_with_one_line(tmp_path, monkeypatch, capsys):
     from mv6d.cli import main
 

@@ -24,6 +24,12 @@ squarely determines its tilt, and so its pose, less well.
 Moving camera (``--mode moving``): DIR holds ONE serial folder; each PNG is a position of that
 camera and gets its own pose in the board frame, named ``SERIAL/FILE_STEM``.
 
+``--recording DIR`` takes the captures and the colour intrinsics from a recording of the cameras
+(``mv6d record`` with the board in view; one file per camera, no ``rig.json`` needed): every
+``--every``-th colour frame of each camera, at most ``--max-captures``. ``--export-captures OUT``
+also writes them in the ``--images`` layout, with their intrinsics as ``OUT/intrinsics.json``, to
+look at, prune, and calibrate again from.
+
 ``--print-board board.png`` writes the printable board (print at 100 %, then measure a square
 and pass it as ``--board-square-m``).
 """
@@ -127,9 +133,51 @@ def _describe_pose(T: Any) -> str:
     )
 
 
+def _recording_captures(
+    recording: Path, every: int, max_captures: int, export: Path | None
+) -> tuple[dict[str, Any], dict[str, tuple[float, ...]], dict[str, dict[str, Any]]]:
+    """Intrinsics, (no) distortion and captures of each camera of a recording folder; with
+    ``export``, the captures written as PNG folders and ``intrinsics.json`` there."""
+    import cv2
+
+    from mv6d.io import write_json_atomic
+    from mv6d.live.realsense import RealSenseUnavailable
+    from mv6d.live.recording import recording_captures
+
+    if not recording.is_dir():
+        raise _fail(f"--recording {recording} is not a folder")
+    try:
+        found = recording_captures(recording, every=every, max_captures=max_captures)
+    except (RealSenseUnavailable, ValueError) as exc:
+        raise _fail(f"--recording {recording}: {exc}") from None
+    intr = {serial: k for serial, (k, _) in found.items()}
+    captures = {
+        serial: {f"{i:03d}.png": cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR) for i, rgb in enumerate(frames)}
+        for serial, (_, frames) in found.items()
+    }
+    for serial, caps in captures.items():
+        print(f"camera {serial}: {len(caps)} captures from {recording} (one frame in {every})")
+    if export is not None:
+        for serial, caps in captures.items():
+            (export / serial).mkdir(parents=True, exist_ok=True)
+            for name, image in caps.items():
+                if not cv2.imwrite(str(export / serial / name), image):
+                    raise _fail(f"--export-captures: cannot write {export / serial / name}")
+        write_json_atomic(
+            export / "intrinsics.json",
+            {s: {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy, "width": k.width, "height": k.height} for s, k in intr.items()},
+        )
+        print(f"wrote the captures to {export} (--images {export} --intrinsics {export / 'intrinsics.json'})")
+    return intr, {serial: () for serial in intr}, captures
+
+
 def calibrate(
     images: Path | None = None,
     intrinsics: Path | None = None,
+    recording: Path | None = None,
+    every: int = 10,
+    max_captures: int = 30,
+    export_captures: Path | None = None,
     out: Path = Path("rig.json"),
     mode: Literal["rig", "moving"] = "rig",
     world: str = "board",
@@ -151,6 +199,12 @@ def calibrate(
             docstring of mv6d/cli/calibrate.py).
         intrinsics: JSON file of the colour intrinsics per serial: {SERIAL: {fx, fy, cx, cy,
             width, height[, dist]}}.
+        recording: Instead of --images and --intrinsics: a recording folder of the cameras
+            (``mv6d record``) with the board in view; captures and intrinsics come from it.
+        every: --recording: keep one colour frame in this many.
+        max_captures: --recording: most captures per camera.
+        export_captures: --recording: also write the captures (--images layout) and
+            intrinsics.json to this folder.
         out: Calibration file to write (mv6d/calib/calibration.py describes it).
         mode: rig (fixed cameras, several captures each) or moving (one camera, one pose per PNG).
         world: rig mode: "board" or the serial of the camera whose frame is the world frame.
@@ -177,9 +231,13 @@ def calibrate(
                          board_legacy_pattern)  # fmt: skip
     except ValueError as exc:
         raise _fail(f"--board-*: {exc}") from None
-    calibrating = images is not None or intrinsics is not None or print_board is None
-    if calibrating and (images is None or intrinsics is None):
-        raise _fail("--images and --intrinsics are both needed to calibrate")
+    calibrating = images is not None or intrinsics is not None or recording is not None or print_board is None
+    if recording is not None and (images is not None or intrinsics is not None):
+        raise _fail("--recording brings its own captures and intrinsics: not with --images or --intrinsics")
+    if calibrating and recording is None and (images is None or intrinsics is None):
+        raise _fail("--images and --intrinsics are both needed to calibrate (or --recording)")
+    if export_captures is not None and recording is None:
+        raise _fail("--export-captures writes the captures of a --recording")
     if print_board is not None:
         _print_board(print_board, spec, dpi)
         if not calibrating:
@@ -192,8 +250,12 @@ def calibrate(
     from mv6d.calib.calibration import save_calibration
     from mv6d.calib.charuco import calibrate_moving_camera, calibrate_rig
 
-    intr, dist = _load_intrinsics(intrinsics)
-    captures = _load_images(images)
+    if recording is not None:
+        intr, dist, captures = _recording_captures(recording, every, max_captures, export_captures)
+        images, intrinsics = recording, recording  # named by the messages below
+    else:
+        intr, dist = _load_intrinsics(intrinsics)
+        captures = _load_images(images)
     missing = [s for s in captures if s not in intr]
     if missing:
         raise _fail(

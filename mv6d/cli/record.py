@@ -5,7 +5,9 @@ Output (``--out DIR``; ``mv6d.live.recording`` describes it)::
     DIR/
       SERIAL_A.db3     colour (rgb8) and depth (z16) of camera SERIAL_A, librealsense's recorder
       SERIAL_B.db3
-      rig.json         a copy of --calibration (checked against the cameras' serials and resolution)
+      rig.json         a copy of --calibration (checked against the cameras' serials and resolution);
+                       without --calibration none: a recording of the ChArUco board for
+                       ``mv6d calibrate --recording DIR``, which makes the rig.json
 
 Each camera streams from its own ``rs.pipeline`` with ``rs.config.enable_record_to_file``; the
 recorder keeps every frame a camera sends between start and stop, so a file holds at least
@@ -39,7 +41,8 @@ def record(
         out: Folder to write (created; must not hold recordings yet).
         serials: Cameras to record, by serial number; none given: every connected camera.
         calibration: The rig calibration (mv6d calibrate) of these cameras at this resolution;
-            copied into the folder as rig.json.
+            copied into the folder as rig.json. None: a recording to calibrate from
+            (``mv6d calibrate --recording OUT``, the board in every camera's view).
         frames: Frames to record per camera (>= 1).
         width: Colour and depth width, pixels.
         height: Colour and depth height, pixels.
@@ -66,17 +69,15 @@ def record(
     absent = [s for s in chosen if s not in connected]
     if absent:
         raise _fail(f"camera(s) {', '.join(absent)} are not connected (connected: {', '.join(connected)})")
-    if calibration is None:
-        raise _fail("--calibration is needed: the recording keeps the rig calibration beside its files (make one with mv6d calibrate)")
-
     from mv6d.calib.calibration import check_calibration_matches, load_calibration
     from mv6d.live.recording import CALIBRATION_FILE, recording_files
 
-    try:
-        calib = load_calibration(calibration)
-        check_calibration_matches(calib, chosen, {s: (width, height) for s in chosen})
-    except ValueError as exc:
-        raise _fail(f"--calibration {exc}") from None
+    if calibration is not None:
+        try:
+            calib = load_calibration(calibration)
+            check_calibration_matches(calib, chosen, {s: (width, height) for s in chosen})
+        except ValueError as exc:
+            raise _fail(f"--calibration {exc}") from None
     if out.exists() and not out.is_dir():
         raise _fail(f"--out {out} is a file, not a folder")
     if out.is_dir() and recording_files(out):
@@ -118,8 +119,12 @@ def record(
                 pipe.stop()  # closes its file
             except RuntimeError:
                 pass
-    shutil.copyfile(calibration, out / CALIBRATION_FILE)
+    if calibration is not None:
+        shutil.copyfile(calibration, out / CALIBRATION_FILE)
     for serial in chosen:
         print(f"camera {serial}: {counts[serial]} frames, {width}x{height} at {fps} fps -> {paths[serial]}")
-    print(f"wrote {out} (calibration: {out / CALIBRATION_FILE})")
+    if calibration is not None:
+        print(f"wrote {out} (calibration: {out / CALIBRATION_FILE})")
+    else:
+        print(f"wrote {out} without a calibration: `mv6d calibrate --recording {out} --out rig.json` makes one from it")
     return 0

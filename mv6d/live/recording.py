@@ -40,6 +40,7 @@ __all__ = [
     "DEFAULT_DEPTH_SCALE_M",
     "RECORDING_SUFFIXES",
     "RecordingSource",
+    "recording_captures",
     "recording_files",
     "rig_calibration_of",
     "write_camera_recording",
@@ -275,6 +276,71 @@ def recording_files(folder: Path | str) -> list[Path]:
     if not folder.is_dir():
         raise ValueError(f"recording folder {folder} is not a directory")
     return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in RECORDING_SUFFIXES)
+
+
+def recording_captures(
+    folder: Path | str, every: int = 10, max_captures: int = 30, timeout_s: float = 120.0
+) -> dict[str, tuple[Intrinsics, list[np.ndarray]]]:
+    """Colour frames of each camera of a recording folder, for ``mv6d calibrate``.
+
+    Every camera's file is read frame after frame (no rig calibration needed, unlike
+    :class:`RecordingSource`); its frames 0, ``every``, ``2 every``, ... are kept, at most
+    ``max_captures`` of them.
+
+    Args:
+        folder: a recording folder (one file per camera; ``rig.json`` is not read).
+        every: keep one frame in this many (>= 1).
+        max_captures: most frames kept per camera (>= 1).
+        timeout_s: most seconds to read one camera's file.
+
+    Returns:
+        ``serial -> (colour intrinsics from the stream profile, [(H, W, 3) uint8 RGB frames])``.
+
+    Raises:
+        RealSenseUnavailable: pyrealsense2 is not installed.
+        ValueError: no recording files, bad arguments, two files of one camera, a file that
+            does not play, or one whose reading does not end within ``timeout_s``.
+    """
+    import threading
+
+    for name, value in (("every", every), ("max_captures", max_captures)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+    folder = Path(folder)
+    files = recording_files(folder)
+    if not files:
+        raise ValueError(f"recording folder {folder} holds no recording ({', '.join(RECORDING_SUFFIXES)} files)")
+    rs = import_pyrealsense2()
+    out: dict[str, tuple[Intrinsics, list[np.ndarray]]] = {}
+    for path in files:
+        camera = _PlaybackCamera(rs, path, real_time=False)
+        try:
+            if camera.serial in out:
+                raise ValueError(f"recording folder {folder}: two files of camera {camera.serial} (one is {path.name})")
+            kept: list[np.ndarray] = []
+            seen = [0]
+            done = threading.Event()
+            problem: list[str] = []
+
+            def deliver(frame, kept=kept, seen=seen, done=done) -> bool:  # noqa: ANN001
+                if seen[0] % every == 0 and len(kept) < max_captures:
+                    kept.append(frame.rgb)
+                seen[0] += 1
+                if len(kept) >= max_captures:
+                    done.set()
+                return not done.is_set()
+
+            camera.start(deliver, done.set, lambda message, done=done: (problem.append(message), done.set()))
+            if not done.wait(timeout_s):
+                raise ValueError(f"{path}: reading it did not end within {timeout_s:.0f} s")
+            if problem:
+                raise ValueError(f"{path}: {problem[0]}")
+            if not kept:
+                raise ValueError(f"{path}: no colour frame with depth in the recording")
+            out[camera.serial] = (camera.intrinsics, kept)
+        finally:
+            camera.close()
+    return out
 
 
 class RecordingSource(RealSenseSource):
