@@ -52,7 +52,12 @@ def test_parse_scene_range():
 
 def test_dataset_files_and_rerun_skips(fixcam_root):
     assert (fixcam_root / "camera.json").is_file()
-    assert (fixcam_root / "models" / "models_info.json").is_file()
+    # The default texture set, the real YCB scans: recorded by name, not copied (a BOP models
+    # folder would be copied into models/).
+    from mv6d.data.models import REAL_TEXTURES_DIR
+
+    assert json.loads((fixcam_root / "dataset_info.json").read_text())["models"] == "assets/ycb_google16k"
+    assert gen.dataset_models_dir(fixcam_root) == REAL_TEXTURES_DIR and not (fixcam_root / "models").exists()
     assert fmt.load_split_json(fixcam_root) == {"train": [7], "test": []}
     assert fmt.is_complete_scene(fmt.scene_dir(fixcam_root, 7))
     assert not (fixcam_root / ".tmp").exists()

@@ -308,8 +308,12 @@ def test_simulated_live_frames(dataset, models):
 
 def test_simulated_frame_zero_reproduces_the_dataset(dataset, models):
     # With the generator's environment and antialiasing, the start poses give the stored images.
+    from mv6d.data.generate import dataset_models_dir
+    from mv6d.data.models import load_object_models
+
     scene = fmt.load_scene(fmt.scene_dir(dataset, SCENE_ID), views=[2])
-    source = SimulatedLiveSource(scene, models, environment=dataset_environment("fixcam", SCENE_ID), msaa=True)
+    render_models = load_object_models(dataset_models_dir(dataset))  # the textures it was rendered with
+    source = SimulatedLiveSource(scene, render_models, environment=dataset_environment("fixcam", SCENE_ID), msaa=True)
     f0 = source.load(0)
     np.testing.assert_array_equal(f0.masks_visib, scene.masks_visib)
     np.testing.assert_array_equal(f0.masks_full, scene.masks_full)
@@ -333,3 +337,25 @@ def test_simulated_source_validates(scene, models):
         SimulatedLiveSource(scene, models, pivot_world=[0.0, np.nan, 0.0])
     with pytest.raises(ValueError, match="step must be an int >= 0"):
         SimulatedLiveSource(scene, models).camera_poses(-1)
+
+
+def test_the_launchers_live_cameras_render_with_the_datasets_textures(dataset, models):
+    """``launch.py --live`` re-renders a scene of a real-texture dataset with those textures,
+    not with the project's procedural models (``models``): frame 0 looks like the stored images
+    (within the antialiasing, which the live source leaves off)."""
+    from workbench.launcher import _live_source_maker
+
+    scene = fmt.load_scene(fmt.scene_dir(dataset, SCENE_ID), views=[2])
+    sources = {"fixcam": SceneSource(dataset, name="fixcam")}
+    live = _live_source_maker(sources, models)(scene, "fixcam")
+    try:
+        f0 = live.load(0)
+        np.testing.assert_array_equal(f0.masks_visib, scene.masks_visib)
+        assert np.abs(f0.rgb.astype(int) - scene.rgb.astype(int)).mean() < 3.0
+    finally:
+        live.close()
+    wrong = SimulatedLiveSource(scene, models, environment=dataset_environment("fixcam", SCENE_ID))
+    try:  # the procedural colours differ: what the check above tells apart
+        assert np.abs(wrong.load(0).rgb.astype(int) - scene.rgb.astype(int)).mean() > 5.0
+    finally:
+        wrong.close()

@@ -347,14 +347,22 @@ def _serve(options: LaunchOptions, make_workbench, noise) -> int:
 
 
 def _live_source_maker(sources: dict[str, SceneSource], models):
-    """``(scene, dataset name) -> SimulatedLiveSource`` lit like the scene's dataset."""
+    """``(scene, dataset name) -> SimulatedLiveSource`` lit like the scene's dataset and its
+    objects rendered with the models (textures) the dataset was rendered with."""
+    from mv6d.data.generate import dataset_models_dir
+    from mv6d.data.models import load_object_models
     from workbench.sources import SimulatedLiveSource, dataset_environment
+
+    loaded: dict[Path, list] = {}
 
     def make(scene, dataset: str):
         source = sources.get(dataset)
         rig = source.rig if source is not None else None
         environment = dataset_environment(rig, scene.scene_id) if rig in RIGS else None
-        return SimulatedLiveSource(scene, models, environment=environment)
+        folder = dataset_models_dir(source.root) if source is not None and source.root is not None else None
+        if folder is not None and folder not in loaded:
+            loaded[folder] = load_object_models(folder)
+        return SimulatedLiveSource(scene, loaded.get(folder, models), environment=environment)
 
     return make
 

@@ -157,6 +157,24 @@ def texture_set_of(label: str) -> str:
     return {v: k for k, v in _texture_set_labels().items()}.get(str(label), str(label))
 
 
+def dataset_models_dir(root: Path | str) -> Path | None:
+    """The models folder a generated dataset was rendered with (its ``dataset_info.json``
+    ``models``: a texture set of this project, or a user's folder that still exists); None
+    where the dataset does not record one."""
+    from mv6d.data.models import TEXTURE_SETS
+
+    try:
+        label = json.loads((Path(root) / "dataset_info.json").read_text()).get("models")
+    except (OSError, ValueError, AttributeError):
+        return None
+    if label is None:
+        return None
+    name = texture_set_of(label)
+    if name in TEXTURE_SETS:
+        return TEXTURE_SETS[name]
+    return Path(label) if Path(label).is_dir() else None
+
+
 def write_dataset_files(root: Path, rig: str, models_dir: Path, intrinsics=None) -> None:
     """Dataset-level files: camera.json, dataset_info.json and a copy of the models folder (a
     BOP folder; a google_16k tree is not copied, the project's geometry scores it alike)."""
