@@ -14,7 +14,8 @@ dense torch ops (``old``: :func:`pointnet_ops`) in one run, alternating them rep
 and prints the ratio; ``--points-per-view`` overrides the preset's.
 
 Run: ``python benchmarks/bench_model.py [--preset cpu] [--threads 2] [--repeats 5] [--profile]
-[--impl old|new|both] [--points-per-view P] [--ops]``; ``--ops`` times each CPU op alone
+[--impl old|new|both] [--points-per-view P] [--ops] [--amp bf16]``; ``--amp bf16`` runs the training step
+under CPU bf16 autocast (as ``mv6d train --amp bf16``); ``--ops`` times each CPU op alone
 (farthest point sampling, ball query, three nearest neighbours, the centre voting's mean shift),
 the earlier form beside the current one, at 3 views x 2,048 points.
 """
@@ -142,6 +143,7 @@ def bench_model(
     num_views: int = 3,
     impls: Sequence[str] = ("new",),
     points_per_view: int | None = None,
+    amp: str = "none",
 ) -> dict:
     """Time inference on one ``num_views``-view sample and one training step at batch 2.
 
@@ -171,12 +173,14 @@ def bench_model(
         optimiser = torch.optim.Adam(model.parameters(), lr=1e-4)
 
         def train_step() -> None:
-            out = model(batch)
+            # bf16: the forward under CPU autocast, as `mv6d train --amp bf16` trains.
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp == "bf16"):
+                out = model(batch)
             loss = (
                 out.seg_logits.logsumexp(-1).mean()
                 + out.centre_offsets.abs().mean()
                 + out.keypoint_offsets.abs().mean()
-            )
+            ).float()
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
@@ -299,6 +303,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--profile", action="store_true", help="print an operator profile instead")
     parser.add_argument("--ops", action="store_true", help="time each CPU op alone, old and new, instead")
+    parser.add_argument("--amp", default="none", choices=("none", "bf16"), help="training step under CPU bf16 autocast")
     parser.add_argument("--impl", default="new", choices=(*IMPLS, "both"), help="PointNet++ index ops")
     parser.add_argument("--points-per-view", type=int, default=None, help="default: the preset's")
     args = parser.parse_args()
@@ -316,7 +321,7 @@ def main() -> None:
     for name, counts in parameter_counts().items():
         parts = ", ".join(f"{k} {v / 1e6:.3f} M" for k, v in counts.items() if k != "total")
         print(f"preset {name!r}: {counts['total'] / 1e6:.3f} M parameters ({parts})")
-    r = bench_model(args.preset, args.threads, args.repeats, impls=impls, points_per_view=args.points_per_view)
+    r = bench_model(args.preset, args.threads, args.repeats, impls=impls, points_per_view=args.points_per_view, amp=args.amp)
     print(
         f"preset {args.preset!r}, {args.threads} threads, {r['points_per_sample']} points per 3-view sample:"
     )
