@@ -250,22 +250,22 @@ def calibrate(
     from mv6d.calib.calibration import save_calibration
     from mv6d.calib.charuco import calibrate_moving_camera, calibrate_rig
 
-    if recording is not None:
+    if recording is not None:  # every camera's intrinsics come with its captures
         intr, dist, captures = _recording_captures(recording, every, max_captures, export_captures)
-        images, intrinsics = recording, recording  # named by the messages below
     else:
         intr, dist = _load_intrinsics(intrinsics)
         captures = _load_images(images)
-    missing = [s for s in captures if s not in intr]
-    if missing:
-        raise _fail(
-            f"no intrinsics in {intrinsics} for camera(s) {', '.join(missing)} of --images {images} "
-            f"(it has {', '.join(intr)})"
-        )
+        missing = [s for s in captures if s not in intr]
+        if missing:
+            raise _fail(
+                f"no intrinsics in {intrinsics} for camera(s) {', '.join(missing)} of --images {images} "
+                f"(it has {', '.join(intr)})"
+            )
     try:
         if mode == "moving":
             if len(captures) != 1:
-                raise ValueError(f"--mode moving takes ONE camera folder, --images {images} has {len(captures)}")
+                given = f"--recording {recording}" if recording is not None else f"--images {images}"
+                raise ValueError(f"--mode moving takes ONE camera, {given} has {len(captures)}")
             if world != "board":
                 raise ValueError("--mode moving always uses the board frame as world (--world board)")
             (serial, caps), = captures.items()

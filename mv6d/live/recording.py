@@ -25,6 +25,7 @@ wall-clock time at which each frame was injected, so the file lasts milliseconds
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -301,8 +302,6 @@ def recording_captures(
         ValueError: no recording files, bad arguments, two files of one camera, a file that
             does not play, or one whose reading does not end within ``timeout_s``.
     """
-    import threading
-
     for name, value in (("every", every), ("max_captures", max_captures)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"{name} must be an int >= 1, got {value!r}")
