@@ -56,7 +56,8 @@ from mv6d.assets import SHIPPED_CHECKPOINT
 from mv6d.data.dataset import LoaderConfig, build_sample
 from mv6d.data.seeds import sample_seed_sequence
 from mv6d.data.format import SceneRecord, load_scene, load_split_json, scene_dir
-from mv6d.data.models import load_object_models
+from mv6d.data.generate import dataset_looks
+from mv6d.data.models import DEFAULT_TEXTURES, TEXTURE_SETS, load_object_models
 from mv6d.inference import run_inference
 from mv6d.pose.voting import TIMING_KEYS, InferenceConfig
 from mv6d.model import MV6DNet, model_config
@@ -178,7 +179,8 @@ def bench_view_count(
         sample = build_sample(scene, view_list, info.keypoints, loader_cfg, sample_seed_sequence(0, 0, scene.scene_id, view_list))
         built = time.perf_counter()
         trace = run_inference(
-            model, sample, info.keypoints, info.radius_m, infer_cfg, T_world_ref=scene.T_world_cam[view_list[0]]
+            model, sample, info.keypoints, info.radius_m, infer_cfg, T_world_ref=scene.T_world_cam[view_list[0]],
+            appearance=info.appearance,
         )
         end = time.perf_counter()  # run_inference synchronises CUDA before its last timestamp
         cpu_ms = (time.process_time() - start_cpu) * 1e3
@@ -294,7 +296,9 @@ def main() -> None:
     if max(args.views) > min(s.num_views for s in scenes):
         raise SystemExit(f"the scenes have fewer than {max(args.views)} views")
     model, cfg = load_model(args.checkpoint)
-    info = model_info(load_object_models())
+    # The colours the scenes show: their dataset's render models (generated ones: the default set's).
+    looks = dataset_looks(data) if data is not None else load_object_models(TEXTURE_SETS[DEFAULT_TEXTURES])
+    info = model_info(load_object_models(), looks=looks)
     print(
         f"cpu preset, checkpoint {args.checkpoint.name}; {origin}; torch {torch.__version__}, "
         f"{args.threads} CPU thread(s), OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}; "

@@ -134,7 +134,7 @@ def bench_inference(
     def once() -> tuple[float, dict[str, float], int]:
         _sync(device)
         start = time.perf_counter()
-        trace = run_inference(model, batch, info.keypoints, info.radius_m, infer_cfg)
+        trace = run_inference(model, batch, info.keypoints, info.radius_m, infer_cfg, appearance=info.appearance)
         _sync(device)
         found = sum(o.found for o in trace.objects.values())
         return (time.perf_counter() - start) * 1e3, trace.timings_ms, found

@@ -34,6 +34,7 @@ def run_inference(
     T_world_ref: np.ndarray | None = None,
     image_maps: torch.Tensor | None = None,
     should_stop: Callable[[], bool] | None = None,
+    appearance: Mapping | None = None,
 ) -> Trace:
     """Run the network on one sample and estimate every pose (:func:`poses_from_predictions`).
 
@@ -49,6 +50,8 @@ def run_inference(
             ``MV6DNet.forward``); None computes them.
         should_stop: asked after the network and between the pose stages; True raises
             ``RunCancelled`` (None: never).
+        appearance: ``obj_id -> AppearanceModel`` for the colour check of near-symmetric
+            poses (:func:`poses_from_predictions`); None: none.
 
     Returns:
         The :class:`Trace`; ``timings_ms["network"]`` is the forward pass, ``"total"`` the
@@ -97,6 +100,7 @@ def run_inference(
         point_features=torch.cat([batch.rgb_points[0], batch.normals[0]], dim=-1),
         should_stop=should_stop,
         class_obj_ids=getattr(getattr(model, "cfg", None), "classes", None),
+        appearance=appearance,
     )
     trace.timings_ms = {"network": network_ms, **trace.timings_ms}
     trace.timings_ms["total"] += network_ms

@@ -165,7 +165,7 @@ def run_scene(
     with autocast or contextlib.nullcontext():
         trace = run_inference(
             model, sample, info.keypoints, info.radius_m, settings.inference, T_world_ref=T_world_ref, image_maps=maps,
-            should_stop=should_stop,
+            should_stop=should_stop, appearance=info.appearance,
         )
     t_metrics = time.perf_counter()
     results = score_poses(scene, views, {o: t.T_ref_obj for o, t in trace.objects.items()}, info)

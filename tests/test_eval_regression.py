@@ -38,7 +38,7 @@ def _evaluate(root: Path) -> dict[str, list[dict]]:
     from mv6d.data.camera_noise import CameraPoseNoise
     from mv6d.data.dataset import LoaderConfig
     from mv6d.data.generate import generate_dataset
-    from mv6d.data.models import load_object_models
+    from mv6d.data.models import TEXTURE_SETS, load_object_models
     from mv6d.data.objects import model_info
     from mv6d.eval.methods import MethodSettings
     from mv6d.eval.runner import evaluate_scenes
@@ -47,7 +47,7 @@ def _evaluate(root: Path) -> dict[str, list[dict]]:
 
     torch.set_num_threads(1)
     model, cfg = load_model(SHIPPED_CHECKPOINT)
-    info = model_info(load_object_models())
+    info = model_info(load_object_models(), looks=load_object_models(TEXTURE_SETS["real"]))  # what the scenes show
     out: dict[str, list[dict]] = {}
     for rig, scenes, cameras, noise_mm, methods, counts in CASES:
         data = root / rig

@@ -520,8 +520,12 @@ def _run(options: LaunchOptions) -> int:
     from mv6d.data.objects import model_info
     from workbench.pipeline import ScenePipeline
 
-    models = _models_for(options.checkpoint, next(iter(sources.values())) if options.data is not None else None)
-    info = model_info(models)
+    from mv6d.data.generate import dataset_looks
+
+    first = next(iter(sources.values()))
+    models = _models_for(options.checkpoint, first if options.data is not None else None)
+    # The colours the scenes show: those of the models they were rendered with.
+    info = model_info(models, looks=dataset_looks(first.root) if first.root is not None else None)
     _check_objects(scene, next(iter(sources.values())), set(info.keypoints) & set(_cfg.classes))
     pipeline = ScenePipeline(model, info, camera_poses=options.camera_poses)
     chosen = views or tuple(range(scene.num_views))

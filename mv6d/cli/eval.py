@@ -40,6 +40,7 @@ def eval_checkpoint(
     object_net_passes: int | None = None,
     object_net_draws: int | None = None,
     object_refine_steps: int | None = None,
+    colour_twins: bool = True,
     progress: bool = True,
 ) -> int:
     """Evaluate a checkpoint with MV6D and the PVN3D / CosyPose baselines on the same scenes, and
@@ -87,6 +88,8 @@ def eval_checkpoint(
             ``InferenceConfig``'s.
         object_refine_steps: Steps of the object refiner (checkpoints that carry one; 0: off);
             default: ``InferenceConfig``'s.
+        colour_twins: Tell near-symmetric poses apart by the objects' colours (after the
+            refiner; ``InferenceConfig.colour_twins``); --no-colour-twins turns it off.
         progress: Show a progress bar over the scenes.
 
     Returns:
@@ -113,6 +116,7 @@ def eval_checkpoint(
 
     from mv6d.data.camera_noise import CameraPoseNoise
     from mv6d.data.dataset import LoaderConfig
+    from mv6d.data.generate import dataset_looks
     from mv6d.data.models import load_object_models
     from mv6d.eval.bop_csv import bop_estimates_of_run, write_bop_csv
     from mv6d.eval.plots import plot_accuracy_curves
@@ -135,7 +139,9 @@ def eval_checkpoint(
             "object_net_draws": object_net_draws,
             "object_refine_steps": object_refine_steps,
         }
-        inference_cfg = InferenceConfig(**{k: v for k, v in overrides.items() if v is not None})
+        inference_cfg = InferenceConfig(
+            **{k: v for k, v in overrides.items() if v is not None}, colour_twins=colour_twins
+        )
         symmetry_rule = parse_symmetry_rule(symmetric)
     except ValueError as exc:
         raise SystemExit(f"mv6d eval: {exc}") from None
@@ -149,7 +155,7 @@ def eval_checkpoint(
     try:
         object_models = load_object_models(models_dir)
         check_object_table(table, object_models, f"checkpoint {checkpoint}")
-        info = model_info(object_models, symmetry_rule)
+        info = model_info(object_models, symmetry_rule, looks=dataset_looks(data))
         check_objects_known(dataset, ids, cfg.classes, {m.obj_id for m in object_models})
     except ValueError as exc:
         raise SystemExit(f"mv6d eval: {exc}") from None

@@ -175,6 +175,21 @@ def dataset_models_dir(root: Path | str) -> Path | None:
     return Path(label) if Path(label).is_dir() else None
 
 
+def dataset_looks(root: Path | str):  # -> list[ObjectModel] | None
+    """The object models a generated dataset's scenes were rendered with
+    (:func:`dataset_models_dir`), whose colours the scenes show (``model_info(looks=)``); None
+    where the dataset records none or they do not load (the metric models' colours serve)."""
+    from mv6d.data.models import load_object_models
+
+    d = dataset_models_dir(root)
+    if d is None:
+        return None
+    try:
+        return load_object_models(d)
+    except (ValueError, OSError):
+        return None
+
+
 def write_dataset_files(root: Path, rig: str, models_dir: Path, intrinsics=None) -> None:
     """Dataset-level files: camera.json, dataset_info.json and a copy of the models folder (a
     BOP folder; a google_16k tree is not copied, the project's geometry scores it alike)."""

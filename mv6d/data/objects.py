@@ -17,8 +17,9 @@ Which objects ADD(-S) treats as symmetric (scores with ADD-S) is a rule (:data:`
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -129,6 +130,18 @@ class ModelInfo:
     """``(M, 3)`` metric points for ADD / ADD-S."""
     names: dict[int, str]
     symmetric: dict[int, bool]
+    looks: dict[int, ObjectModel] = field(default_factory=dict, repr=False, compare=False)
+    """The models whose colours the scenes show (those they were rendered with, or the real
+    objects' scans); :attr:`appearance` is built from them."""
+
+    @functools.cached_property
+    def appearance(self) -> dict:
+        """``obj_id -> mv6d.pose.appearance.AppearanceModel`` of every object of :attr:`looks`
+        with colours (built on first use, about 0.1 s an object)."""
+        from mv6d.pose.appearance import appearance_model
+
+        built = {o: appearance_model(m.mesh, m.points, m.diameter_m) for o, m in sorted(self.looks.items())}
+        return {o: a for o, a in built.items() if a is not None}
 
 
 def object_table(models: Sequence[ObjectModel]) -> dict[str, list]:
@@ -214,14 +227,19 @@ def symmetric_obj_ids(models: Sequence[ObjectModel], rule: SymmetryRule = "bop")
     raise ValueError(f"symmetric rule must be one of {list(SYMMETRY_RULES)} or a tuple of obj_ids, got {rule!r}")
 
 
-def model_info(models: Sequence[ObjectModel], symmetric: SymmetryRule = "bop") -> ModelInfo:
+def model_info(
+    models: Sequence[ObjectModel], symmetric: SymmetryRule = "bop", looks: Sequence[ObjectModel] | None = None
+) -> ModelInfo:
     """The evaluation tables of a list of object models; ``symmetric`` picks the objects that
-    ADD(-S) scores with ADD-S (:func:`symmetric_obj_ids`)."""
+    ADD(-S) scores with ADD-S (:func:`symmetric_obj_ids`); ``looks`` are the models whose
+    colours the scenes show (None: ``models`` themselves), for the objects of ``models``."""
     chosen = symmetric_obj_ids(models, symmetric)
+    ids = {m.obj_id for m in models}
     return ModelInfo(
         keypoints={m.obj_id: m.keypoints for m in models},
         radius_m={m.obj_id: m.diameter_m / 2 for m in models},
         points={m.obj_id: m.points for m in models},
         names={m.obj_id: m.name for m in models},
         symmetric={m.obj_id: m.obj_id in chosen for m in models},
+        looks={m.obj_id: m for m in (models if looks is None else looks) if m.obj_id in ids},
     )

@@ -30,6 +30,7 @@ from mv6d.data.objects import CLASS_OBJ_IDS
 from mv6d.model.config import ObjectNetConfig
 from mv6d.model.heads import PointwiseHead
 from mv6d.model.pointnet2 import SharedMLP
+from mv6d.pose.appearance import AppearanceModel, colour_agreement, twin_poses
 from mv6d.pose.fit import fit_rigid_transform
 
 __all__ = [
@@ -39,6 +40,7 @@ __all__ = [
     "check_stop",
     "crop_object",
     "object_net_keypoints",
+    "pick_colour_twins",
     "refine_keypoints",
     "to_pose_frame",
 ]
@@ -199,6 +201,101 @@ def refine_keypoints(
     return torch.where(keep, refined, keypoints)
 
 
+MAX_SCORED_POINTS = 512
+"""Observed points a colour score reads per object (evenly strided where there are more)."""
+
+
+def _pose_of(model_kp: np.ndarray, keypoints: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    try:
+        return fit_rigid_transform(model_kp, keypoints)
+    except ValueError:
+        return None
+
+
+def pick_colour_twins(
+    refiner: ObjectKeypointNet,
+    xyz: torch.Tensor,
+    features: torch.Tensor,
+    class_index: torch.Tensor,
+    keypoints: torch.Tensor,
+    model_keypoints: torch.Tensor,
+    points: Sequence[torch.Tensor],
+    colours: Sequence[torch.Tensor],
+    appearance: Sequence[AppearanceModel | None],
+    margin: float,
+    twin_steps: int,
+    final_steps: int,
+) -> torch.Tensor:
+    """Replace estimates by a near-symmetric twin where the observed colours say so
+    (``mv6d.pose.appearance``).
+
+    Args:
+        refiner, xyz, features, class_index, keypoints, model_keypoints: one crop per object,
+            as in :func:`refine_keypoints` (``B`` objects).
+        points: per object ``(n_b, 3)`` its observed points (frame of ``xyz``).
+        colours: per object ``(n_b, 3)`` their RGB, 0..1.
+        appearance: per object its model, or None (kept as it is).
+        margin: how much better a twin's colour agreement must be than the estimate's.
+        twin_steps: refiner steps on each twin before it is scored.
+        final_steps: refiner steps on a chosen twin.
+
+    Returns:
+        ``(B, K + 1, 3)`` the keypoints, a chosen twin's where one won.
+    """
+    B = len(keypoints)
+    kp_np = keypoints.detach().cpu().double().numpy()
+    model_np = model_keypoints.detach().cpu().double().numpy()
+    owners, twins = [], []
+    for b in range(B):
+        app = appearance[b]
+        pose = None if app is None or len(app.symmetries) < 2 else _pose_of(model_np[b], kp_np[b])
+        if pose is None:
+            continue
+        Rs, ts = twin_poses(*pose, app)
+        for R, t in zip(Rs[1:], ts[1:]):
+            owners.append(b)
+            twins.append(model_np[b] @ R.T + t)
+    if not owners:
+        return keypoints
+    own = torch.as_tensor(owners, device=xyz.device)
+    cand = torch.as_tensor(np.stack(twins), dtype=keypoints.dtype, device=keypoints.device)
+    for _ in range(twin_steps):
+        cand = refine_keypoints(refiner, xyz[own], features[own], class_index[own], cand, model_keypoints[own])
+    cand_np = cand.detach().cpu().double().numpy()
+
+    def observed(b: int) -> tuple[np.ndarray, np.ndarray]:
+        stride = max(1, -(-len(points[b]) // MAX_SCORED_POINTS))
+        return (
+            points[b][::stride].detach().cpu().double().numpy(),
+            colours[b][::stride].detach().cpu().double().numpy(),
+        )
+
+    best: dict[int, tuple[float, int]] = {}
+    scored: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    for b in sorted(set(owners)):
+        scored[b] = observed(b)
+        R, t = _pose_of(model_np[b], kp_np[b])  # fitted above
+        best[b] = (colour_agreement(*scored[b], R, t, appearance[b]), -1)
+    base = {b: s for b, (s, _) in best.items()}
+    for i, b in enumerate(owners):
+        pose = _pose_of(model_np[b], cand_np[i])
+        if pose is None:
+            continue
+        s = colour_agreement(*scored[b], *pose, appearance[b])
+        if s > best[b][0]:
+            best[b] = (s, i)
+    chosen = [(b, i) for b, (s, i) in best.items() if i >= 0 and s - base[b] > margin]
+    if not chosen:
+        return keypoints
+    rows = torch.as_tensor([b for b, _ in chosen], device=xyz.device)
+    picked = cand[torch.as_tensor([i for _, i in chosen], device=cand.device)]
+    for _ in range(final_steps):
+        picked = refine_keypoints(refiner, xyz[rows], features[rows], class_index[rows], picked, model_keypoints[rows])
+    out = keypoints.clone()
+    out[rows] = picked
+    return out
+
+
 class RunCancelled(RuntimeError):
     """A run abandoned because its ``should_stop`` callable said so (superseded or over its time)."""
 
@@ -223,6 +320,9 @@ def object_net_keypoints(
     refine_steps: int = 0,
     should_stop: Callable[[], bool] | None = None,
     classes: Sequence[int] = CLASS_OBJ_IDS,
+    appearance: Mapping[int, AppearanceModel] | None = None,
+    twin_margin: float = 0.1,
+    twin_refine_steps: int = 2,
 ) -> dict[int, torch.Tensor]:
     """``obj_id -> (9, 3)`` keypoints (8, then the centre) the object network regresses from each
     object's refined points, in the frame of ``points``; all objects and draws in one batch.
@@ -235,6 +335,12 @@ def object_net_keypoints(
     ``should_stop`` (None: never) is asked before every pass and refiner step: True raises
     :class:`RunCancelled`. ``classes`` is the network's class list: the one-hot of obj_id ``o`` is
     its position there.
+
+    With a refiner and ``appearance`` (obj_id -> :class:`~mv6d.pose.appearance.AppearanceModel`),
+    the refined pose's near-symmetric twins are then refined ``twin_refine_steps`` times each and
+    scored by colour (:func:`pick_colour_twins`); an object whose best twin agrees with the
+    observed colours by more than ``twin_margin`` over its estimate takes that twin, refined
+    ``refine_steps`` times more.
     """
     if not obj_ids:
         return {}
@@ -281,6 +387,14 @@ def object_net_keypoints(
                 current = keypoints.repeat_interleave(draws, dim=0)
                 per_draw = refine_keypoints(refiner, pts_t, feats_t, classes, current, model_kp)
                 keypoints = per_draw.reshape(len(obj_ids), draws, -1, 3).mean(dim=1)
+            if appearance:
+                check_stop(should_stop)
+                first = torch.arange(len(obj_ids)) * draws  # each object's first crop
+                keypoints = pick_colour_twins(
+                    refiner, pts_t[first], feats_t[first], classes[first], keypoints, model_kp[first],
+                    [points[refined_idx[o]] for o in obj_ids], [features[refined_idx[o], :3] for o in obj_ids],
+                    [appearance.get(o) for o in obj_ids], twin_margin, twin_refine_steps, refine_steps,
+                )
     finally:
         for m, w in zip(nets, was):
             m.train(w)

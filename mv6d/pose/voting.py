@@ -38,6 +38,7 @@ from mv6d.data.models import NUM_KEYPOINTS
 from mv6d.data.objects import class_obj_ids as check_class_list
 from mv6d.data.objects import keypoints_by_obj_id
 from mv6d.geometry.se3 import compose, make_transform, validate_transform
+from mv6d.pose.appearance import AppearanceModel
 from mv6d.model.object_keypoints import ObjectKeypointNet, RunCancelled, check_stop, object_net_keypoints
 from mv6d.pose.fit import fit_rigid_transform
 from mv6d.pose.meanshift import mean_shift
@@ -97,6 +98,21 @@ class InferenceConfig:
     scenes (ids 2009..2599, in no table; docs/experiments.md, "Inference settings and how they were
     chosen"), 6 steps with 3 ``object_net_passes`` gave +0.3 ADD(-S) AUC over 4 steps with 2
     passes for the shipped checkpoint and +1.0 for a two-hour one, for 17 ms more at 3 views."""
+    colour_twins: bool = True
+    """With an object refiner and the objects' colours (``ModelInfo.appearance``): try every
+    near-symmetric twin of each refined pose (a can turned about its axis, a box turned half a
+    turn; ``mv6d.pose.appearance``) and keep the one whose colours agree best with the observed
+    points. On 60 fresh FixCam scenes with the real YCB textures (ids 2009..2599, in no table) it
+    raised the shipped checkpoint's ADD(-S) AUC from 78.8 to 84.7 (docs/experiments.md, "Telling
+    near-symmetric poses apart by colour")."""
+    twin_margin: float = 0.1
+    """A twin replaces the estimate only where its colour agreement (a mean correlation, -1..1)
+    is higher by more than this. On those scenes 0.05 / 0.1 / 0.15 gave ADD(-S) AUC 84.4 / 84.7 /
+    84.6 (with the near-symmetry tolerance 0.07), and 0 / 0.05 / 0.1 / 0.2 gave 80.9 / 81.8 /
+    82.3 / 81.6 with 0.03 (an earlier variant)."""
+    twin_refine_steps: int = 2
+    """Refiner steps on every twin before it is scored (0 / 2 / 3 gave 79.9 / 82.3 / 81.9 there,
+    tolerance 0.03, an earlier variant)."""
 
     def __post_init__(self) -> None:
         for name in ("bandwidth_m", "refine_radius_factor"):
@@ -106,14 +122,17 @@ class InferenceConfig:
             ):
                 raise ValueError(f"InferenceConfig.{name} must be a finite number > 0, got {value!r}")
         counts = ("min_points", "max_iter", "object_net_min_points", "object_net_passes", "object_net_draws")
-        for name, least in (*((n, 1) for n in counts), ("object_refine_steps", 0)):
+        for name, least in (*((n, 1) for n in counts), ("object_refine_steps", 0), ("twin_refine_steps", 0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
                 raise ValueError(f"InferenceConfig.{name} must be an int >= {least}, got {value!r}")
-        if not isinstance(self.use_centre_in_fit, bool):
-            raise ValueError(
-                f"InferenceConfig.use_centre_in_fit must be a bool, got {self.use_centre_in_fit!r}"
-            )
+        for name in ("use_centre_in_fit", "colour_twins"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"InferenceConfig.{name} must be a bool, got {getattr(self, name)!r}")
+        if isinstance(self.twin_margin, bool) or not isinstance(self.twin_margin, (int, float)) or not (
+            math.isfinite(self.twin_margin) and self.twin_margin >= 0
+        ):
+            raise ValueError(f"InferenceConfig.twin_margin must be a finite number >= 0, got {self.twin_margin!r}")
 
 
 @dataclass
@@ -290,6 +309,7 @@ def poses_from_predictions(
     object_refiner: ObjectKeypointNet | None = None,
     should_stop: Callable[[], bool] | None = None,
     class_obj_ids: Sequence[int] | None = None,
+    appearance: Mapping[int, AppearanceModel] | None = None,
 ) -> Trace:
     """Segment, vote, cluster and fit the pose of every class from point-wise predictions.
 
@@ -326,6 +346,9 @@ def poses_from_predictions(
         class_obj_ids: the network's classes, ``C - 1`` ascending obj_ids
             (``ModelConfig.class_obj_ids``); None: class ``c`` is obj_id ``c`` (the MV-YCB list
             1..11 for ``C = 12``).
+        appearance: ``obj_id -> AppearanceModel`` (``ModelInfo.appearance``): with an
+            ``object_refiner`` and ``cfg.colour_twins``, the objects whose near-symmetric twins
+            are told apart by colour; None or empty: none.
 
     Returns:
         The :class:`Trace`; its ``timings_ms`` has every key of ``TIMING_KEYS`` but ``"network"``.
@@ -436,6 +459,8 @@ def poses_from_predictions(
         regressed = object_net_keypoints(
             object_net, pts_v, feats.to(dtype), refined_idx, centres, clustered, cfg.object_net_passes,
             cfg.object_net_draws, object_refiner, keypoints_obj, cfg.object_refine_steps, should_stop,
+            appearance=appearance if cfg.colour_twins else None, twin_margin=cfg.twin_margin,
+            twin_refine_steps=cfg.twin_refine_steps,
             classes=classes,
         )
         refined_kp_votes = {}

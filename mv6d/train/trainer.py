@@ -46,6 +46,7 @@ from torch.utils.data import DataLoader
 
 from mv6d.data.augment import AugmentConfig
 from mv6d.data.dataset import ConcatMultiViewDataset, LoaderConfig, MultiViewDataset, collate_multiview
+from mv6d.data.generate import dataset_looks
 from mv6d.data.layouts import DatasetLayout, open_dataset
 from mv6d.data.models import load_object_models
 from mv6d.data.objects import ModelInfo, class_obj_ids, model_info, object_table
@@ -541,7 +542,7 @@ def _train(cfg: TrainConfig, resume: bool, dist: dist_utils.DistInfo) -> Path:
         cfg = dataclasses.replace(cfg, cycle_steps=ckpt["train_config"]["cycle_steps"])
     cfg = resolve_config(cfg)
     models = load_object_models(cfg.models_dir)
-    info = model_info(models)
+    info = model_info(models, looks=dataset_looks(cfg.data))
     # The class head is sized from the object set: its obj_ids, ascending, are the classes.
     model_cfg = network_config_for(cfg.model, [m.obj_id for m in models])
     with_image_seg = cfg.loss.image_seg_weight > 0

@@ -1,0 +1,199 @@
+"""Near-symmetric poses told apart by colour.
+
+Many objects look nearly alike under some rotations: a can turned about its axis, a box turned
+half a turn. Keypoints regressed from a crop often land on such a twin of the true pose, and only
+the texture says which one is right (on 60 FixCam scenes with the real YCB textures, a third of
+the tomato soup, tuna and gelatin box estimates were off by 60 to 180 degrees, most of them with
+an ADD-S under 2 cm). This module
+
+1. finds an object's near-symmetries from its geometry alone (:func:`near_symmetries`): the
+   rotations about the model's centre, among the 24 turns of its principal-axis box and the
+   30-degree steps about each principal axis, that move its surface by less than a tolerance;
+2. samples its surface colours once (:func:`appearance_model`, from vertex colours or the UV
+   texture);
+3. scores a pose by how well the observed colours of the object's points agree with the model's
+   colours at the same places (:func:`colour_agreement`: the per-channel Pearson correlation,
+   which ignores the light's overall brightness and tint).
+
+``mv6d.model.object_keypoints.object_net_keypoints`` uses it after the refiner: every twin of the
+estimate is refined and scored, and the estimate is replaced only where a twin agrees clearly
+better (``InferenceConfig.hypothesis_margin``).
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+__all__ = [
+    "AppearanceModel",
+    "appearance_model",
+    "candidate_rotations",
+    "colour_agreement",
+    "near_symmetries",
+    "twin_poses",
+]
+
+DEFAULT_TOLERANCE = 0.07
+"""Near-symmetry tolerance: mean surface displacement under the rotation, as a fraction of the
+diameter. 0.03 admits the turns of the YCB cans about their axis and the half turns of the boxes;
+0.07 also the quarter turns of the flat boxes, whose estimates are often off by one. On 60 fresh
+real-texture FixCam scenes (docs/experiments.md, "Telling near-symmetric poses apart by colour")
+0.03 / 0.05 / 0.07 / 0.1 / every candidate gave ADD(-S) AUC 82.5 / 84.3 / 84.7 / 84.8 / 83.9."""
+
+
+@functools.cache
+def candidate_rotations(step_deg: float = 30.0) -> np.ndarray:
+    """``(K, 3, 3)`` rotations tried as symmetries, in a principal-axis frame: the 23 proper
+    turns of a box (signed axis permutations) and the multiples of ``step_deg`` about each axis,
+    without the identity and without repeats."""
+    if not 0 < step_deg < 180:
+        raise ValueError(f"step_deg must lie in (0, 180), got {step_deg}")
+    mats = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            M = np.zeros((3, 3))
+            M[np.arange(3), perm] = signs
+            if np.linalg.det(M) > 0:
+                mats.append(M)
+    steps = np.arange(1, int(np.ceil(360.0 / step_deg)))
+    steps = steps[steps * step_deg < 360.0 - 1e-9]
+    for axis in np.eye(3):
+        mats.extend(Rotation.from_rotvec(axis * np.radians(step_deg * k)).as_matrix() for k in steps)
+    unique: list[np.ndarray] = []
+    for M in mats:
+        if np.allclose(M, np.eye(3), atol=1e-9) or any(np.allclose(M, u, atol=1e-9) for u in unique):
+            continue
+        unique.append(M)
+    out = np.stack(unique)
+    out.setflags(write=False)
+    return out
+
+
+def near_symmetries(points: np.ndarray, tolerance_m: float, max_points: int = 1000) -> tuple[np.ndarray, np.ndarray]:
+    """The rotations that map a model's surface nearly onto itself.
+
+    Args:
+        points: ``(M, 3)`` surface points of the model in its object frame, metres, M >= 4.
+        tolerance_m: largest mean distance from a rotated point to the nearest surface point.
+        max_points: the rotated points are at most this many of ``points``, evenly strided.
+
+    Returns:
+        ``centre (3,)``, the points' mean (the rotations turn about it), and ``(K, 3, 3)``
+        rotations in the object frame, the identity first (K >= 1), then the kept candidates
+        of :func:`candidate_rotations` by increasing displacement.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or len(p) < 4 or not np.isfinite(p).all():
+        raise ValueError(f"points must be a finite (M, 3) array with M >= 4, got {p.shape}")
+    if not tolerance_m >= 0:
+        raise ValueError(f"tolerance_m must be >= 0, got {tolerance_m}")
+    centre = p.mean(axis=0)
+    x = p - centre
+    _, axes = np.linalg.eigh(x.T @ x)
+    if np.linalg.det(axes) < 0:
+        axes[:, 0] *= -1
+    tree = cKDTree(x)
+    probe = x[:: max(1, -(-len(x) // max_points))]
+    kept = []
+    for Q in candidate_rotations():
+        S = axes @ Q @ axes.T
+        moved = float(tree.query(probe @ S.T)[0].mean())
+        if moved < tolerance_m:
+            kept.append((moved, S))
+    kept.sort(key=lambda k: k[0])
+    return centre, np.stack([np.eye(3), *(S for _, S in kept)])
+
+
+@dataclass(frozen=True)
+class AppearanceModel:
+    """One object's surface colours and near-symmetries, object frame, metres."""
+
+    surface: np.ndarray
+    """``(S, 3)`` surface samples."""
+    colours: np.ndarray
+    """``(S, 3)`` their RGB, 0..1."""
+    centre: np.ndarray
+    """``(3,)`` the point the symmetries turn about."""
+    symmetries: np.ndarray
+    """``(K, 3, 3)`` near-symmetries, the identity first."""
+    tree: cKDTree = field(repr=False, compare=False, default=None)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        if self.surface.shape != self.colours.shape or self.surface.ndim != 2 or self.surface.shape[1] != 3:
+            raise ValueError(f"surface and colours must both be (S, 3), got {self.surface.shape}, {self.colours.shape}")
+        if self.symmetries.ndim != 3 or self.symmetries.shape[1:] != (3, 3) or len(self.symmetries) < 1:
+            raise ValueError(f"symmetries must be (K, 3, 3) with K >= 1, got {self.symmetries.shape}")
+        if self.tree is None:
+            object.__setattr__(self, "tree", cKDTree(self.surface))
+
+
+def appearance_model(
+    mesh, points: np.ndarray, diameter_m: float, tolerance: float = DEFAULT_TOLERANCE, samples: int = 30_000, seed: int = 0
+) -> AppearanceModel | None:
+    """The :class:`AppearanceModel` of an object; None where its mesh has no colours (nothing
+    to tell its twins apart by) or the colours are all one (the same).
+
+    Args:
+        mesh: a ``trimesh.Trimesh`` in the object frame, metres, with vertex colours or a UV
+            texture.
+        points: ``(M, 3)`` its metric surface points (for the near-symmetries).
+        diameter_m: its diameter; the tolerance is ``tolerance * diameter_m``.
+        samples: surface colour samples.
+        seed: the sampling seed.
+    """
+    import trimesh
+
+    kind = getattr(mesh.visual, "kind", None)
+    if kind not in ("vertex", "face", "texture"):
+        return None
+    surface, _, colours = trimesh.sample.sample_surface(mesh, samples, sample_color=True, seed=seed)
+    rgb = np.asarray(colours, dtype=np.float64)[:, :3] / 255.0
+    if float(rgb.std(axis=0).max()) < 1e-3:
+        return None
+    centre, symmetries = near_symmetries(points, tolerance * diameter_m)
+    return AppearanceModel(np.asarray(surface, dtype=np.float64), rgb, centre, symmetries)
+
+
+def twin_poses(R: np.ndarray, t: np.ndarray, model: AppearanceModel) -> tuple[np.ndarray, np.ndarray]:
+    """``(K, 3, 3)`` rotations and ``(K, 3)`` translations of a pose's twins: the pose
+    ``x -> R x + t`` composed with each near-symmetry about the model's centre (the identity
+    first, i.e. the pose itself)."""
+    R = np.asarray(R, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    Rs = R @ model.symmetries  # (K, 3, 3)
+    ts = t + R @ model.centre - Rs @ model.centre
+    return Rs, ts
+
+
+def colour_agreement(
+    points: np.ndarray, rgb: np.ndarray, R: np.ndarray, t: np.ndarray, model: AppearanceModel,
+    gate_m: float = 0.01, min_matches: int = 20,
+) -> float:
+    """How well observed colours agree with the model's under the pose ``x -> R x + t``: the
+    mean over R, G and B of the Pearson correlation between each observed point's colour and
+    the colour of the model surface sample nearest to it (points farther than ``gate_m`` from
+    the surface are left out; a channel constant on either side counts 0). ``-inf`` where fewer
+    than ``min_matches`` points lie on the surface.
+
+    Args:
+        points: ``(n, 3)`` the object's observed points, same frame as the pose.
+        rgb: ``(n, 3)`` their colours, 0..1.
+    """
+    local = (np.asarray(points, dtype=np.float64) - t) @ np.asarray(R, dtype=np.float64)
+    dist, idx = model.tree.query(local, distance_upper_bound=gate_m)
+    on = np.isfinite(dist)
+    if int(on.sum()) < min_matches:
+        return float("-inf")
+    a = np.asarray(rgb, dtype=np.float64)[on]
+    b = model.colours[idx[on]]
+    a = a - a.mean(axis=0)
+    b = b - b.mean(axis=0)
+    denom = np.sqrt((a * a).sum(axis=0) * (b * b).sum(axis=0))
+    corr = np.where(denom > 1e-12, (a * b).sum(axis=0) / np.maximum(denom, 1e-12), 0.0)
+    return float(corr.mean())
