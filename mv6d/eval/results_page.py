@@ -246,7 +246,14 @@ def _inference_text(docs: Mapping[str, EvalDocument]) -> str:
     return (
         f"- Inference settings: {which} of `mv6d.inference.InferenceConfig` in every evaluation (each JSON "
         f"document lists them under `inference`): mean-shift bandwidth {inf['bandwidth_m'] * 100:g} cm, "
-        f"{inf['object_net_passes']} object-network passes per object, {inf['object_refine_steps']} refiner steps.\n"
+        f"{inf['object_net_passes']} object-network passes per object, {inf['object_refine_steps']} refiner steps"
+        + (
+            f", then each pose's near-symmetric twins refined and told apart by the objects' colours (margin "
+            f"{inf['twin_margin']:g}; `mv6d.pose.appearance`, `docs/experiments.md`)"
+            if inf.get("colour_twins")
+            else ""
+        )
+        + ".\n"
     )
 
 
