@@ -273,6 +273,7 @@ def main() -> None:
     parser.add_argument("--no-gpu", action="store_true", help="skip the paper preset on CUDA")
     parser.add_argument("--object-net-passes", type=int, default=None, help="default: InferenceConfig's")
     parser.add_argument("--object-refine-steps", type=int, default=None, help="default: InferenceConfig's")
+    parser.add_argument("--no-colour-twins", action="store_true", help="InferenceConfig.colour_twins off")
     parser.add_argument("--points-per-view", type=int, default=None, help="default: the checkpoint's")
     parser.add_argument("--impl", default="new", choices=(*IMPLS, "both"), help="PointNet++ index ops")
     args = parser.parse_args()
@@ -286,6 +287,8 @@ def main() -> None:
     overrides = {
         k: v for k in ("object_net_passes", "object_refine_steps") if (v := getattr(args, k)) is not None
     }
+    if args.no_colour_twins:
+        overrides["colour_twins"] = False
     try:
         infer_cfg = InferenceConfig(**overrides)
     except ValueError as exc:

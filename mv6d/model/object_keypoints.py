@@ -30,7 +30,7 @@ from mv6d.data.objects import CLASS_OBJ_IDS
 from mv6d.model.config import ObjectNetConfig
 from mv6d.model.heads import PointwiseHead
 from mv6d.model.pointnet2 import SharedMLP
-from mv6d.pose.appearance import AppearanceModel, colour_agreement, twin_poses
+from mv6d.pose.appearance import AppearanceModel, colour_agreement, colour_agreements, twin_poses
 from mv6d.pose.fit import fit_rigid_transform
 
 __all__ = [
@@ -181,16 +181,9 @@ def refine_keypoints(
     Returns:
         ``(B, K + 1, 3)`` refined keypoints in the frame of ``xyz``.
     """
-    B = len(xyz)
-    R = np.tile(np.eye(3), (B, 1, 1))
-    fitted = np.ones(B, dtype=bool)
     kp_np = keypoints.detach().cpu().double().numpy()
     model_np = model_keypoints.detach().cpu().double().numpy()
-    for b in range(B):
-        try:
-            R[b], _ = fit_rigid_transform(model_np[b], kp_np[b])
-        except ValueError:
-            fitted[b] = False
+    R, _, fitted = _fit_each(model_np, kp_np)
     R_t = torch.as_tensor(R, dtype=xyz.dtype, device=xyz.device)
     centre = keypoints[:, -1]
     local, local_feats = to_pose_frame(xyz, features, R_t, centre)
@@ -210,6 +203,25 @@ def _pose_of(model_kp: np.ndarray, keypoints: np.ndarray) -> tuple[np.ndarray, n
         return fit_rigid_transform(model_kp, keypoints)
     except ValueError:
         return None
+
+
+def _fit_each(model_kp: np.ndarray, keypoints: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The fits of ``B`` keypoint sets ``(B, K + 1, 3)`` at once: rotations ``(B, 3, 3)``,
+    translations ``(B, 3)`` and which fitted ``(B,)`` (identity and zero where none does); one
+    batched fit, set by set only where some set is degenerate."""
+    B = len(keypoints)
+    try:
+        R, t = fit_rigid_transform(model_kp, keypoints)
+        return R, t, np.ones(B, dtype=bool)
+    except ValueError:
+        R, t, fitted = np.tile(np.eye(3), (B, 1, 1)), np.zeros((B, 3)), np.ones(B, dtype=bool)
+        for b in range(B):
+            pose = _pose_of(model_kp[b], keypoints[b])
+            if pose is None:
+                fitted[b] = False
+            else:
+                R[b], t[b] = pose
+        return R, t, fitted
 
 
 def pick_colour_twins(
@@ -262,29 +274,24 @@ def pick_colour_twins(
     for _ in range(twin_steps):
         cand = refine_keypoints(refiner, xyz[own], features[own], class_index[own], cand, model_keypoints[own])
     cand_np = cand.detach().cpu().double().numpy()
-
-    def observed(b: int) -> tuple[np.ndarray, np.ndarray]:
+    R_c, t_c, fitted = _fit_each(model_np[owners], cand_np)
+    owners_np = np.asarray(owners)
+    chosen = []
+    for b in sorted(set(owners)):
         stride = max(1, -(-len(points[b]) // MAX_SCORED_POINTS))
-        return (
+        seen = (
             points[b][::stride].detach().cpu().double().numpy(),
             colours[b][::stride].detach().cpu().double().numpy(),
         )
-
-    best: dict[int, tuple[float, int]] = {}
-    scored: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    for b in sorted(set(owners)):
-        scored[b] = observed(b)
         R, t = _pose_of(model_np[b], kp_np[b])  # fitted above
-        best[b] = (colour_agreement(*scored[b], R, t, appearance[b]), -1)
-    base = {b: s for b, (s, _) in best.items()}
-    for i, b in enumerate(owners):
-        pose = _pose_of(model_np[b], cand_np[i])
-        if pose is None:
+        base = colour_agreement(*seen, R, t, appearance[b])
+        rows_b = np.flatnonzero((owners_np == b) & fitted)
+        if not len(rows_b):
             continue
-        s = colour_agreement(*scored[b], *pose, appearance[b])
-        if s > best[b][0]:
-            best[b] = (s, i)
-    chosen = [(b, i) for b, (s, i) in best.items() if i >= 0 and s - base[b] > margin]
+        scores = colour_agreements(*seen, R_c[rows_b], t_c[rows_b], appearance[b])
+        top = int(np.argmax(scores))  # the first of equal ones, as a scan in twin order
+        if scores[top] > base and scores[top] - base > margin:
+            chosen.append((b, int(rows_b[top])))
     if not chosen:
         return keypoints
     rows = torch.as_tensor([b for b, _ in chosen], device=xyz.device)

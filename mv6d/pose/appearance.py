@@ -35,6 +35,7 @@ __all__ = [
     "appearance_model",
     "candidate_rotations",
     "colour_agreement",
+    "colour_agreements",
     "near_symmetries",
     "twin_poses",
 ]
@@ -171,29 +172,47 @@ def twin_poses(R: np.ndarray, t: np.ndarray, model: AppearanceModel) -> tuple[np
     return Rs, ts
 
 
-def colour_agreement(
+def colour_agreements(
     points: np.ndarray, rgb: np.ndarray, R: np.ndarray, t: np.ndarray, model: AppearanceModel,
     gate_m: float = 0.01, min_matches: int = 20,
-) -> float:
-    """How well observed colours agree with the model's under the pose ``x -> R x + t``: the
-    mean over R, G and B of the Pearson correlation between each observed point's colour and
+) -> np.ndarray:
+    """How well observed colours agree with the model's under each pose ``x -> R_k x + t_k``:
+    the mean over R, G and B of the Pearson correlation between each observed point's colour and
     the colour of the model surface sample nearest to it (points farther than ``gate_m`` from
     the surface are left out; a channel constant on either side counts 0). ``-inf`` where fewer
     than ``min_matches`` points lie on the surface.
 
     Args:
-        points: ``(n, 3)`` the object's observed points, same frame as the pose.
+        points: ``(n, 3)`` the object's observed points, same frame as the poses.
         rgb: ``(n, 3)`` their colours, 0..1.
+        R: ``(K, 3, 3)`` rotations.
+        t: ``(K, 3)`` translations.
+
+    Returns:
+        ``(K,)`` the agreements, -1..1 or -inf.
     """
-    local = (np.asarray(points, dtype=np.float64) - t) @ np.asarray(R, dtype=np.float64)
-    dist, idx = model.tree.query(local, distance_upper_bound=gate_m)
-    on = np.isfinite(dist)
-    if int(on.sum()) < min_matches:
-        return float("-inf")
-    a = np.asarray(rgb, dtype=np.float64)[on]
-    b = model.colours[idx[on]]
-    a = a - a.mean(axis=0)
-    b = b - b.mean(axis=0)
-    denom = np.sqrt((a * a).sum(axis=0) * (b * b).sum(axis=0))
-    corr = np.where(denom > 1e-12, (a * b).sum(axis=0) / np.maximum(denom, 1e-12), 0.0)
-    return float(corr.mean())
+    p = np.asarray(points, dtype=np.float64)
+    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
+    t = np.asarray(t, dtype=np.float64).reshape(-1, 3)
+    local = np.einsum("knj,kji->kni", p[None] - t[:, None, :], R)  # (K, n, 3): R_k^T (p - t_k)
+    dist, idx = model.tree.query(local.reshape(-1, 3), distance_upper_bound=gate_m)
+    on = np.isfinite(dist).reshape(len(R), len(p))  # (K, n)
+    idx = np.where(on.reshape(-1), idx, 0).reshape(len(R), len(p))
+    count = on.sum(axis=1)
+    w = on[..., None].astype(np.float64)  # (K, n, 1)
+    a = np.broadcast_to(np.asarray(rgb, dtype=np.float64), (len(R), len(p), 3))
+    b = model.colours[idx]  # (K, n, 3)
+    n = np.maximum(count, 1)[:, None]
+    a = (a - ((w * a).sum(axis=1) / n)[:, None, :]) * w
+    b = (b - ((w * b).sum(axis=1) / n)[:, None, :]) * w
+    denom = np.sqrt((a * a).sum(axis=1) * (b * b).sum(axis=1))  # (K, 3)
+    corr = np.where(denom > 1e-12, (a * b).sum(axis=1) / np.maximum(denom, 1e-12), 0.0)
+    return np.where(count >= min_matches, corr.mean(axis=1), -np.inf)
+
+
+def colour_agreement(
+    points: np.ndarray, rgb: np.ndarray, R: np.ndarray, t: np.ndarray, model: AppearanceModel,
+    gate_m: float = 0.01, min_matches: int = 20,
+) -> float:
+    """:func:`colour_agreements` of one pose ``(3, 3)``, ``(3,)``."""
+    return float(colour_agreements(points, rgb, R[None], np.asarray(t)[None], model, gate_m, min_matches)[0])
