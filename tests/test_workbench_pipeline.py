@@ -88,7 +88,9 @@ def test_cached_maps_are_the_forward_pass_maps_bitwise(model, info, scene):
     p = _pipeline(model, info, scene)
     p.run((2, 0, 3))
     cached = p.run((2, 0, 3), CameraPoseNoise(sigma_t_m=0.01, seed=2))
-    fresh = run_inference(model, cached.sample, info.keypoints, info.radius_m, InferenceConfig())
+    fresh = run_inference(
+        model, cached.sample, info.keypoints, info.radius_m, InferenceConfig(), appearance=info.appearance
+    )
     np.testing.assert_array_equal(cached.trace.class_probs, fresh.class_probs)
     for obj_id, obj in fresh.objects.items():
         if obj.found:
