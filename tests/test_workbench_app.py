@@ -15,6 +15,7 @@ import trimesh
 from mv6d.data.camera_noise import CameraPoseNoise
 from mv6d.data.objects import CLASS_OBJ_IDS, label_of_obj_id
 from mv6d.geometry.se3 import quat_wxyz_to_matrix
+from mv6d.pose.voting import InferenceConfig
 from workbench import actions
 from workbench.layers import (
     CLASS_COLOURS,
@@ -149,6 +150,15 @@ def test_view_and_noise_actions():
     shown = actions.set_layer(actions.set_gt_style(actions.set_colour_mode(noisy, "GT class"), "translucent"), "/votes", False)
     assert shown.run_inputs() == noisy.run_inputs() and shown != noisy
     assert actions.set_refine_steps(noisy, 0).run_inputs() != noisy.run_inputs()
+    # The colour check: a run setting, passed on to the pipeline's InferenceConfig.
+    base = InferenceConfig()
+    assert noisy.inference_cfg(base) == base
+    off = actions.set_colour_twins(noisy, False)
+    assert off.run_inputs() != noisy.run_inputs() and off.inference_cfg(base).colour_twins is False
+    assert actions.set_colour_twins(off, True).inference_cfg(base).colour_twins is True
+    assert actions.set_refine_steps(off, 3).inference_cfg(base) == InferenceConfig(object_refine_steps=3, colour_twins=False)
+    with pytest.raises(ValueError, match="colour check must be on or off"):
+        actions.set_colour_twins(state, "yes")
 
 
 def test_conform_fits_the_state_to_the_loaded_scene():

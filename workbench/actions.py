@@ -54,6 +54,7 @@ __all__ = [
     "set_layer",
     "set_noise",
     "set_noise_on",
+    "set_colour_twins",
     "set_refine_steps",
     "set_view",
     "show_frame",
@@ -216,6 +217,13 @@ def set_noise_on(state: WorkbenchState, target: str | int) -> WorkbenchState:
 def reset_noise(state: WorkbenchState) -> WorkbenchState:
     """No noise on any view and no dragged pose."""
     return dataclasses.replace(state, noise=CameraPoseNoise(), noise_on=NOISE_ALL, manual_poses=())
+
+
+def set_colour_twins(state: WorkbenchState, on: bool) -> WorkbenchState:
+    """Tell near-symmetric twins apart by colour (``InferenceConfig.colour_twins``) or not."""
+    if not isinstance(on, (bool, np.bool_)):
+        raise ValueError(f"the colour check must be on or off (a bool), got {on!r}")
+    return dataclasses.replace(state, colour_twins=bool(on))
 
 
 def set_refine_steps(state: WorkbenchState, steps: int) -> WorkbenchState:

@@ -221,11 +221,17 @@ class Controls:
                 disabled=not has_refiner,
                 hint="Steps of the object refiner: each reads the crop in the frame of the current pose (0: off)",
             )  # fmt: skip
+            self.colour_twins = gui.add_checkbox(
+                "colour check", state.colour_twins is not False, disabled=not has_refiner,
+                hint="Tell near-symmetric poses (a can turned about its axis, a box turned over) apart by the "
+                "objects' colours, after the refiner; off: about twice as fast",
+            )  # fmt: skip
             if not has_refiner:
                 gui.add_markdown("*This checkpoint has no object refiner.*")
         guard_input(self.refine_steps)
         if has_refiner:
             self.refine_steps.on_update(safe(lambda _: wb.act(actions.set_refine_steps, int(self.refine_steps.value))))
+            self.colour_twins.on_update(safe(lambda _: wb.act(actions.set_colour_twins, bool(self.colour_twins.value))))
         with gui.add_folder("Display"):
             self.colour_mode = gui.add_dropdown("colour mode", COLOUR_MODES, initial_value=state.colour_mode)
             self.object_select = gui.add_dropdown("object", (ALL_OBJECTS,), initial_value=ALL_OBJECTS)
@@ -297,6 +303,8 @@ class Controls:
                 self.drag_select.value = drag
             if not self.refine_steps.disabled and state.refine_steps is not None:
                 self.refine_steps.value = state.refine_steps
+            if not self.colour_twins.disabled and state.colour_twins is not None:
+                self.colour_twins.value = state.colour_twins
             self.colour_mode.value = state.colour_mode
             if state.selected_object in self.object_select.options:
                 self.object_select.value = state.selected_object

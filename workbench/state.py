@@ -89,6 +89,7 @@ class RunInputs:
     """With its ``views`` resolved (see :meth:`WorkbenchState.given_noise`)."""
     manual_poses: tuple[tuple[int, Pose], ...]
     refine_steps: int | None
+    colour_twins: bool | None = None
 
 
 @dataclass(frozen=True)
@@ -114,6 +115,9 @@ class WorkbenchState:
     cameras' unperturbed given poses (the noise applies on top)."""
     refine_steps: int | None = None
     """Steps of the object refiner; None: the pipeline's ``InferenceConfig`` (no refiner)."""
+    colour_twins: bool | None = None
+    """Whether near-symmetric twins are told apart by colour (``InferenceConfig.colour_twins``);
+    None: the pipeline's setting."""
     colour_mode: str = "predicted class"
     """Colour mode of the fused cloud (``workbench.layers.COLOUR_MODES``)."""
     selected_object: str = ALL_OBJECTS
@@ -148,14 +152,18 @@ class WorkbenchState:
 
     def inference_cfg(self, base: InferenceConfig) -> InferenceConfig:
         """``base`` with this state's inference settings."""
-        if self.refine_steps is None:
-            return base
-        return dataclasses.replace(base, object_refine_steps=self.refine_steps)
+        changes = {}
+        if self.refine_steps is not None:
+            changes["object_refine_steps"] = self.refine_steps
+        if self.colour_twins is not None:
+            changes["colour_twins"] = self.colour_twins
+        return dataclasses.replace(base, **changes) if changes else base
 
     def run_inputs(self) -> RunInputs:
         """The part of the state a run depends on (display options left out)."""
         return RunInputs(
-            self.dataset, self.scene_id, self.frame, self.views, self.given_noise(), self.manual_poses, self.refine_steps
+            self.dataset, self.scene_id, self.frame, self.views, self.given_noise(), self.manual_poses, self.refine_steps,
+            self.colour_twins,
         )
 
     def same_target(self, other: WorkbenchState) -> bool:
