@@ -504,8 +504,13 @@ def _run(options: LaunchOptions) -> int:
         from mv6d.data.objects import model_info
         from workbench.pipeline import ScenePipeline
 
+        from mv6d.data.models import DEFAULT_TEXTURES, TEXTURE_SETS, load_object_models
+
         models = _models_for(options.checkpoint, None)
-        pipeline = ScenePipeline(model, model_info(models), camera_poses=options.camera_poses)
+        # Live frames show the objects themselves: the colours of the default texture set (the
+        # scanned YCB textures), which the simulated live cameras render too.
+        looks = load_object_models(TEXTURE_SETS[DEFAULT_TEXTURES])
+        pipeline = ScenePipeline(model, model_info(models, looks=looks), camera_poses=options.camera_poses)
         serve = _serve_watch if options.watch is not None else _serve_recording if options.recording is not None else _serve_realsense
         return serve(options, pipeline, models, views, noise)
     scene_id = 42 if options.scene is None else options.scene
