@@ -30,7 +30,7 @@ from mv6d.data.objects import CLASS_OBJ_IDS
 from mv6d.model.config import ObjectNetConfig
 from mv6d.model.heads import PointwiseHead
 from mv6d.model.pointnet2 import SharedMLP
-from mv6d.pose.appearance import AppearanceModel, colour_agreement, colour_agreements, twin_poses
+from mv6d.pose.appearance import AppearanceModel, colour_agreements, twin_poses
 from mv6d.pose.fit import fit_rigid_transform
 
 __all__ = [
@@ -247,7 +247,7 @@ def pick_colour_twins(
         points: per object ``(n_b, 3)`` its observed points (frame of ``xyz``).
         colours: per object ``(n_b, 3)`` their RGB, 0..1.
         appearance: per object its model, or None (kept as it is).
-        margin: how much better a twin's colour agreement must be than the estimate's.
+        margin: how much better (>= 0) a twin's colour agreement must be than the estimate's.
         twin_steps: refiner steps on each twin before it is scored.
         final_steps: refiner steps on a chosen twin.
 
@@ -257,12 +257,13 @@ def pick_colour_twins(
     B = len(keypoints)
     kp_np = keypoints.detach().cpu().double().numpy()
     model_np = model_keypoints.detach().cpu().double().numpy()
-    owners, twins = [], []
+    owners, twins, estimates = [], [], {}
     for b in range(B):
         app = appearance[b]
         pose = None if app is None or len(app.symmetries) < 2 else _pose_of(model_np[b], kp_np[b])
         if pose is None:
             continue
+        estimates[b] = pose
         Rs, ts = twin_poses(*pose, app)
         for R, t in zip(Rs[1:], ts[1:]):
             owners.append(b)
@@ -283,14 +284,16 @@ def pick_colour_twins(
             points[b][::stride].detach().cpu().double().numpy(),
             colours[b][::stride].detach().cpu().double().numpy(),
         )
-        R, t = _pose_of(model_np[b], kp_np[b])  # fitted above
-        base = colour_agreement(*seen, R, t, appearance[b])
         rows_b = np.flatnonzero((owners_np == b) & fitted)
         if not len(rows_b):
             continue
-        scores = colour_agreements(*seen, R_c[rows_b], t_c[rows_b], appearance[b])
-        top = int(np.argmax(scores))  # the first of equal ones, as a scan in twin order
-        if scores[top] > base and scores[top] - base > margin:
+        R, t = estimates[b]
+        # the estimate first, then its fitted twins: one nearest-neighbour query for all
+        scores = colour_agreements(
+            *seen, np.concatenate([R[None], R_c[rows_b]]), np.concatenate([t[None], t_c[rows_b]]), appearance[b]
+        )
+        top = int(np.argmax(scores[1:]))  # the first of equal ones, as a scan in twin order
+        if scores[1 + top] - scores[0] > margin:  # margin >= 0, so also better than the estimate
             chosen.append((b, int(rows_b[top])))
     if not chosen:
         return keypoints
