@@ -54,6 +54,7 @@ from bench_model import IMPLS, pointnet_ops  # the sibling script (benchmarks/ i
 
 from mv6d.assets import SHIPPED_CHECKPOINT
 from mv6d.data.dataset import LoaderConfig, build_sample
+from mv6d.pipeline import inference_loader
 from mv6d.data.seeds import sample_seed_sequence
 from mv6d.data.format import SceneRecord, load_scene, load_split_json, scene_dir
 from mv6d.data.generate import dataset_looks
@@ -168,7 +169,8 @@ def bench_view_count(
     Returns:
         One result per impl.
     """
-    loader_cfg = LoaderConfig(points_per_view=points_per_view)
+    # with the colour cloud the run chain adds where the colour check runs
+    loader_cfg = inference_loader(LoaderConfig(points_per_view=points_per_view), infer_cfg, bool(info.appearance))
     device = next(model.parameters()).device
     view_list = tuple(range(views))
 

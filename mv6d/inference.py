@@ -51,7 +51,8 @@ def run_inference(
         should_stop: asked after the network and between the pose stages; True raises
             ``RunCancelled`` (None: never).
         appearance: ``obj_id -> AppearanceModel`` for the colour check of near-symmetric
-            poses (:func:`poses_from_predictions`); None: none.
+            poses (:func:`poses_from_predictions`); None: none. The check reads the batch's
+            colour cloud where it carries one (``LoaderConfig.colour_points_per_view``).
 
     Returns:
         The :class:`Trace`; ``timings_ms["network"]`` is the forward pass, ``"total"`` the
@@ -101,6 +102,7 @@ def run_inference(
         should_stop=should_stop,
         class_obj_ids=getattr(getattr(model, "cfg", None), "classes", None),
         appearance=appearance,
+        colour_cloud=None if batch.colour_points is None else (batch.colour_points[0], batch.colour_rgb[0]),
     )
     trace.timings_ms = {"network": network_ms, **trace.timings_ms}
     trace.timings_ms["total"] += network_ms

@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Callable, Mapping, Sequence
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,7 +35,7 @@ from mv6d.pose.voting import InferenceConfig, Trace, check_stop
 from mv6d.metrics import ObjectResult
 from mv6d.metrics.scoring import score_poses
 
-__all__ = ["ImageFeatures", "RunSettings", "SceneRun", "build_scene_sample", "run_scene"]
+__all__ = ["ImageFeatures", "RunSettings", "SceneRun", "build_scene_sample", "inference_loader", "run_scene"]
 
 ImageFeatures = Callable[[tuple[int, ...], MultiViewSample], torch.Tensor]
 """``(view_list, sample) -> (1, V, C, H', W')`` CNN maps of the sample's images (a cache)."""
@@ -117,7 +118,16 @@ def build_scene_sample(
     else:
         given = np.asarray(T_world_cam_given, dtype=np.float64)
     seeds = sample_seed_sequence(settings.loader.seed, 0, scene.scene_id, views)
-    return build_sample(scene, views, info.keypoints, settings.loader, seeds, given), given
+    loader = inference_loader(settings.loader, settings.inference, bool(info.appearance))
+    return build_sample(scene, views, info.keypoints, loader, seeds, given), given
+
+
+def inference_loader(loader: LoaderConfig, inference: InferenceConfig, colours_known: bool) -> LoaderConfig:
+    """``loader`` with the colour cloud the colour check reads
+    (``InferenceConfig.colour_points_per_view``) where the check runs: it is on and the objects'
+    colours are known."""
+    budget = inference.colour_points_per_view if inference.colour_twins and colours_known else 0
+    return dataclasses.replace(loader, colour_points_per_view=budget)
 
 
 def run_scene(

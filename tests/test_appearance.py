@@ -121,13 +121,16 @@ def test_pick_colour_twins_turns_a_flipped_estimate_back():
     cls = torch.zeros(1, dtype=torch.int64)
     mk = torch.as_tensor(model_kp, dtype=torch.float32)[None]
     args = (refiner, crop, feats, cls, est_kp, mk, [observed], [colours])
-    # no refiner steps: the twins are scored as they are
-    out = pick_colour_twins(*args, [app], margin=0.1, twin_steps=0, final_steps=0)
-    # (the turns are about the principal axis of the sampled surface: within a millimetre of z)
-    assert torch.allclose(out[0], torch.as_tensor(model_kp @ R_true.T + t_true, dtype=torch.float32), atol=1e-3)
+    # no refiner steps: the twins are scored as they are, the best ones again
+    still = dict(twin_steps=0, final_steps=0, finalist_steps=0)
+    truth = torch.as_tensor(model_kp @ R_true.T + t_true, dtype=torch.float32)
+    for finalists in (1, 5, 100):
+        out = pick_colour_twins(*args, [app], margin=0.1, finalists=finalists, **still)
+        # (the turns are about the principal axis of the sampled surface: within a millimetre of z)
+        assert torch.allclose(out[0], truth, atol=1e-3)
     # without an appearance model, or with a margin no twin can clear, nothing changes
-    assert torch.equal(pick_colour_twins(*args, [None], margin=0.1, twin_steps=0, final_steps=0), est_kp)
-    assert torch.equal(pick_colour_twins(*args, [app], margin=2.5, twin_steps=0, final_steps=0), est_kp)
+    assert torch.equal(pick_colour_twins(*args, [None], margin=0.1, **still), est_kp)
+    assert torch.equal(pick_colour_twins(*args, [app], margin=2.5, **still), est_kp)
 
 
 def test_model_info_takes_colours_from_looks():

@@ -75,6 +75,11 @@ class LoaderConfig:
     """0: no label images; ``s >= 1``: every sample carries ``label_images``, the segmentation
     label of each view sampled at the centre pixel of every ``s x s`` block (the targets of the
     auxiliary image-segmentation loss, ``LossConfig.image_seg_weight``)."""
+    colour_points_per_view: int = 0
+    """0: none; ``n >= 1``: every sample also carries a denser colour cloud (``colour_points``,
+    ``colour_rgb``) of ``n`` points per view, drawn apart from the network's points, for the
+    colour check of near-symmetric poses (``InferenceConfig.colour_points_per_view``; small
+    objects get only a few dozen of the network's points)."""
     class_obj_ids: tuple[int, ...] = CLASS_OBJ_IDS
     """The network's classes (``ModelConfig.classes``): label ``c`` is ``class_obj_ids[c - 1]``.
     A scene object outside the list is refused with its obj_id named."""
@@ -99,6 +104,9 @@ class LoaderConfig:
         stride = self.label_image_stride
         if isinstance(stride, bool) or not isinstance(stride, (int, np.integer)) or stride < 0:
             raise ValueError(f"LoaderConfig.label_image_stride must be an int >= 0, got {stride!r}")
+        n = self.colour_points_per_view
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+            raise ValueError(f"LoaderConfig.colour_points_per_view must be an int >= 0, got {n!r}")
 
 
 @dataclass
@@ -150,6 +158,11 @@ class MultiViewSample:
     """``(V, H // s, W // s)`` int64 segmentation label of every view at the centre pixel of each
     ``s x s`` block (``s = LoaderConfig.label_image_stride``), labels as ``labels``; None when
     the stride is 0."""
+    colour_points: torch.Tensor | None = None
+    """``(V * n, 3)`` float32 points of the colour cloud (``LoaderConfig.colour_points_per_view``
+    = n), fused like ``points`` but drawn apart from them; None when n is 0."""
+    colour_rgb: torch.Tensor | None = None
+    """``(V * n, 3)`` float32 their colours, 0..1; None when n is 0."""
 
     @property
     def num_views(self) -> int:
@@ -194,6 +207,10 @@ class MultiViewBatch:
     view_lists: list[tuple[int, ...]]
     label_images: torch.Tensor | None = None
     """``(B, V, h, w)`` int64, where the samples carry label images; else None."""
+    colour_points: torch.Tensor | None = None
+    """``(B, M, 3)``, where the samples carry colour clouds; else None."""
+    colour_rgb: torch.Tensor | None = None
+    """``(B, M, 3)``, where the samples carry colour clouds; else None."""
 
     def to(self, device: torch.device | str, non_blocking: bool = False) -> MultiViewBatch:
         """A copy with every tensor moved to ``device``."""
@@ -312,6 +329,18 @@ def build_sample(
     offsets[fg] = (kp_ref[instance[fg]] - points[fg, None, :].astype(np.float64)).astype(np.float32)
     visible = np.bincount(instance[fg], minlength=K) > 0
 
+    colour_points = colour_rgb = None
+    if cfg.colour_points_per_view:
+        colour = fuse_views(
+            depth_views,
+            points_per_view=cfg.colour_points_per_view,
+            seed=int(fuse_stream.generate_state(2)[1]),  # word 0 seeds the network's points
+            max_depth_m=cfg.max_depth_m,
+            with_normals=False,
+        )
+        colour_points = torch.from_numpy(colour.points)
+        colour_rgb = torch.from_numpy(colour.rgb).float().div_(255.0)
+
     images = _images_tensor(rgb)
     label_images = None
     if cfg.label_image_stride:
@@ -337,6 +366,8 @@ def build_sample(
         scene_id=int(scene.scene_id),
         view_list=views,
         label_images=label_images,
+        colour_points=colour_points,
+        colour_rgb=colour_rgb,
     )
 
 
@@ -563,12 +594,17 @@ def collate_multiview(samples: Sequence[MultiViewSample]) -> MultiViewBatch:
             "instance", "centre_offsets", "keypoint_offsets", "T_ref_cam", "T_ref_cam_true",
         )
     }  # fmt: skip
-    with_labels = sorted({s.label_images is not None for s in samples})
-    if len(with_labels) > 1:
-        raise ValueError("samples must all carry label_images or none, got a mix")
+    optional = {}
+    for name in ("label_images", "colour_points", "colour_rgb"):
+        present = sorted({getattr(s, name) is not None for s in samples})
+        if len(present) > 1:
+            raise ValueError(f"samples must all carry {name} or none, got a mix")
+        optional[name] = torch.stack([getattr(s, name) for s in samples]) if present[0] else None
+    if optional["colour_points"] is not None and len({s.colour_points.shape[0] for s in samples}) > 1:
+        raise ValueError("samples must share one colour cloud size to be stacked")
     return MultiViewBatch(
         **stacked,
-        label_images=torch.stack([s.label_images for s in samples]) if with_labels[0] else None,
+        **optional,
         T_ref_obj=_pad_objects([s.T_ref_obj for s in samples], torch.eye(4, dtype=first.T_ref_obj.dtype)),
         obj_ids=_pad_objects([s.obj_ids for s in samples], torch.zeros((), dtype=torch.int64)),
         visible=_pad_objects([s.visible for s in samples], torch.zeros((), dtype=torch.bool)),

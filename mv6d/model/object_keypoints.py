@@ -30,7 +30,7 @@ from mv6d.data.objects import CLASS_OBJ_IDS
 from mv6d.model.config import ObjectNetConfig
 from mv6d.model.heads import PointwiseHead
 from mv6d.model.pointnet2 import SharedMLP
-from mv6d.pose.appearance import AppearanceModel, colour_agreements, twin_poses
+from mv6d.pose.appearance import AppearanceModel, colour_agreements, share_of_cloud, twin_poses
 from mv6d.pose.fit import fit_rigid_transform
 
 __all__ = [
@@ -50,6 +50,29 @@ XYZ_SCALE = 10.0
 
 CROP_FEATURE_CHANNELS = 6
 """Per-point features of a crop besides xyz: RGB (0..1) then the unit normal."""
+
+
+def _foldable(mlp: nn.Sequential) -> bool:
+    """True for a stack of (1x1 conv without bias, batch norm with running statistics, ReLU)."""
+    layers = list(mlp)
+    return len(layers) % 3 == 0 and all(
+        isinstance(c, nn.Conv1d) and c.bias is None and isinstance(n, nn.BatchNorm1d) and n.running_mean is not None
+        and isinstance(r, nn.ReLU)
+        for c, n, r in zip(layers[::3], layers[1::3], layers[2::3])
+    )
+
+
+def _folded_point_mlp(mlp: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """``mlp`` in eval mode on channels-last points ``(B, P, C_in) -> (B, P, C_out)``: each 1x1
+    convolution and the batch norm after it folded into one linear layer, which PyTorch runs as
+    one matrix product (the 1x1 ``conv1d`` takes a slower path on the CPU; the results agree
+    to float rounding)."""
+    layers = list(mlp)
+    for conv, norm in zip(layers[::3], layers[1::3]):
+        scale = norm.weight / torch.sqrt(norm.running_var + norm.eps)
+        weight = conv.weight[:, :, 0] * scale[:, None]
+        x = torch.relu(nn.functional.linear(x, weight, norm.bias - norm.running_mean * scale))
+    return x
 
 
 class ObjectKeypointNet(nn.Module):
@@ -84,8 +107,11 @@ class ObjectKeypointNet(nn.Module):
             raise ValueError(f"class_index must lie in 0..{self.cfg.num_classes - 1}, got {class_index.tolist()}")
         # Decimetres in and out: offsets of a few centimetres then weigh like the unit-scale
         # colours and normals in the first layer.
-        x = torch.cat([xyz * XYZ_SCALE, features], dim=-1).transpose(1, 2)  # (B, 9, P)
-        pooled = self.point_mlp(x).amax(dim=2, keepdim=True)  # (B, C, 1)
+        x = torch.cat([xyz * XYZ_SCALE, features], dim=-1)  # (B, P, 9)
+        if self.training or not _foldable(self.point_mlp):
+            pooled = self.point_mlp(x.transpose(1, 2)).amax(dim=2, keepdim=True)  # (B, C, 1)
+        else:
+            pooled = _folded_point_mlp(self.point_mlp, x).amax(dim=1)[:, :, None]
         onehot = nn.functional.one_hot(class_index, self.cfg.num_classes).to(xyz.dtype)[:, :, None]
         keypoints = self.head(torch.cat([pooled, onehot], dim=1)).reshape(B, 1, self.cfg.num_keypoints + 1, 3)
         keypoints = keypoints / XYZ_SCALE
@@ -194,8 +220,10 @@ def refine_keypoints(
     return torch.where(keep, refined, keypoints)
 
 
-MAX_SCORED_POINTS = 512
-"""Observed points a colour score reads per object (evenly strided where there are more)."""
+MAX_SCORED_POINTS = 2048
+"""Observed points a colour score reads per object (evenly strided where there are more). With
+the 20,000-point colour cloud, 512 / 1,024 / 2,048 gave ADD(-S) AUC 85.4 / 85.6 / 85.8 on the
+tuning scenes of ``InferenceConfig.colour_points_per_view``."""
 
 
 def _pose_of(model_kp: np.ndarray, keypoints: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
@@ -224,6 +252,26 @@ def _fit_each(model_kp: np.ndarray, keypoints: np.ndarray) -> tuple[np.ndarray, 
         return R, t, fitted
 
 
+def _observed_colours(
+    points: torch.Tensor,
+    features: torch.Tensor,
+    members: Sequence[torch.Tensor],
+    colour_cloud: tuple[np.ndarray, np.ndarray] | None,
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per object ``(n, 3)`` observed points and ``(n, 3)`` their RGB for the colour check: its
+    share of ``colour_cloud`` where that is the larger, else its own points."""
+    pts = points.detach().cpu().double().numpy()
+    rgb = features[:, :3].detach().cpu().double().numpy()
+    idx = [m.detach().cpu().numpy() for m in members]
+    out_p, out_c = [pts[i] for i in idx], [rgb[i] for i in idx]
+    if colour_cloud is not None:
+        cloud, cloud_rgb = (np.asarray(a, dtype=np.float64) for a in colour_cloud)
+        for k, share in enumerate(share_of_cloud(cloud, pts, idx)):
+            if len(share) > len(idx[k]):
+                out_p[k], out_c[k] = cloud[share], cloud_rgb[share]
+    return out_p, out_c
+
+
 def pick_colour_twins(
     refiner: ObjectKeypointNet,
     xyz: torch.Tensor,
@@ -231,15 +279,22 @@ def pick_colour_twins(
     class_index: torch.Tensor,
     keypoints: torch.Tensor,
     model_keypoints: torch.Tensor,
-    points: Sequence[torch.Tensor],
-    colours: Sequence[torch.Tensor],
+    points: Sequence[np.ndarray],
+    colours: Sequence[np.ndarray],
     appearance: Sequence[AppearanceModel | None],
     margin: float,
     twin_steps: int,
     final_steps: int,
+    finalists: int = 5,
+    finalist_steps: int = 4,
 ) -> torch.Tensor:
     """Replace estimates by a near-symmetric twin where the observed colours say so
     (``mv6d.pose.appearance``).
+
+    Every twin of an estimate is refined ``twin_steps`` times and scored; the ``finalists`` best
+    of each object are refined ``finalist_steps`` times more and scored again (a twin refined
+    from farther away often lands beside the place it stands for), and the best of them replaces
+    the estimate where it agrees better by more than ``margin``.
 
     Args:
         refiner, xyz, features, class_index, keypoints, model_keypoints: one crop per object,
@@ -249,7 +304,10 @@ def pick_colour_twins(
         appearance: per object its model, or None (kept as it is).
         margin: how much better (>= 0) a twin's colour agreement must be than the estimate's.
         twin_steps: refiner steps on each twin before it is scored.
-        final_steps: refiner steps on a chosen twin.
+        final_steps: refiner steps in all on a chosen twin after its first scoring (at least
+            ``finalist_steps``).
+        finalists: twins per object scored again (>= 1).
+        finalist_steps: refiner steps on each finalist before it is scored again.
 
     Returns:
         ``(B, K + 1, 3)`` the keypoints, a chosen twin's where one won.
@@ -270,39 +328,50 @@ def pick_colour_twins(
             twins.append(model_np[b] @ R.T + t)
     if not owners:
         return keypoints
-    own = torch.as_tensor(owners, device=xyz.device)
-    cand = torch.as_tensor(np.stack(twins), dtype=keypoints.dtype, device=keypoints.device)
-    for _ in range(twin_steps):
-        cand = refine_keypoints(refiner, xyz[own], features[own], class_index[own], cand, model_keypoints[own])
-    cand_np = cand.detach().cpu().double().numpy()
-    R_c, t_c, fitted = _fit_each(model_np[owners], cand_np)
+
+    def refined(rows: list[int], kp: torch.Tensor, steps: int) -> torch.Tensor:
+        r = torch.as_tensor(rows, device=xyz.device)
+        for _ in range(steps):
+            kp = refine_keypoints(refiner, xyz[r], features[r], class_index[r], kp, model_keypoints[r])
+        return kp
+
+    cand = refined(owners, torch.as_tensor(np.stack(twins), dtype=keypoints.dtype, device=keypoints.device), twin_steps)
+    R_c, t_c, fitted = _fit_each(model_np[owners], cand.detach().cpu().double().numpy())
     owners_np = np.asarray(owners)
-    chosen = []
+    seen, own_score, finals = {}, {}, []
     for b in sorted(set(owners)):
-        stride = max(1, -(-len(points[b]) // MAX_SCORED_POINTS))
-        seen = (
-            points[b][::stride].detach().cpu().double().numpy(),
-            colours[b][::stride].detach().cpu().double().numpy(),
-        )
         rows_b = np.flatnonzero((owners_np == b) & fitted)
         if not len(rows_b):
             continue
+        stride = max(1, -(-len(points[b]) // MAX_SCORED_POINTS))
+        seen[b] = (np.asarray(points[b][::stride], dtype=np.float64), np.asarray(colours[b][::stride], dtype=np.float64))
         R, t = estimates[b]
         # the estimate first, then its fitted twins: one nearest-neighbour query for all
         scores = colour_agreements(
-            *seen, np.concatenate([R[None], R_c[rows_b]]), np.concatenate([t[None], t_c[rows_b]]), appearance[b]
+            *seen[b], np.concatenate([R[None], R_c[rows_b]]), np.concatenate([t[None], t_c[rows_b]]), appearance[b]
         )
-        top = int(np.argmax(scores[1:]))  # the first of equal ones, as a scan in twin order
-        if scores[1 + top] - scores[0] > margin:  # margin >= 0, so also better than the estimate
-            chosen.append((b, int(rows_b[top])))
-    if not chosen:
+        own_score[b] = scores[0]
+        order = np.argsort(-scores[1:], kind="stable")[:finalists]  # ties in twin order
+        finals.extend((b, int(rows_b[i])) for i in order if np.isfinite(scores[1 + i]))
+    if not finals:
         return keypoints
-    rows = torch.as_tensor([b for b, _ in chosen], device=xyz.device)
-    picked = cand[torch.as_tensor([i for _, i in chosen], device=cand.device)]
-    for _ in range(final_steps):
-        picked = refine_keypoints(refiner, xyz[rows], features[rows], class_index[rows], picked, model_keypoints[rows])
+    final_owners = [b for b, _ in finals]
+    final_kp = refined(final_owners, cand[torch.as_tensor([i for _, i in finals], device=cand.device)], finalist_steps)
+    R_f, t_f, fitted_f = _fit_each(model_np[final_owners], final_kp.detach().cpu().double().numpy())
+    best: dict[int, tuple[float, int]] = {}
+    for j, b in enumerate(final_owners):
+        if not fitted_f[j]:
+            continue
+        score = float(colour_agreements(*seen[b], R_f[j][None], t_f[j][None], appearance[b])[0])
+        if score > own_score[b] + margin and (b not in best or score > best[b][0]):
+            best[b] = (score, j)
+    if not best:
+        return keypoints
+    rows = list(best)
+    picked = refined(rows, final_kp[torch.as_tensor([j for _, j in best.values()], device=final_kp.device)],
+                     max(0, final_steps - finalist_steps))
     out = keypoints.clone()
-    out[rows] = picked
+    out[torch.as_tensor(rows, device=out.device)] = picked
     return out
 
 
@@ -333,6 +402,9 @@ def object_net_keypoints(
     appearance: Mapping[int, AppearanceModel] | None = None,
     twin_margin: float = 0.1,
     twin_refine_steps: int = 2,
+    twin_finalists: int = 5,
+    twin_finalist_steps: int = 4,
+    colour_cloud: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> dict[int, torch.Tensor]:
     """``obj_id -> (9, 3)`` keypoints (8, then the centre) the object network regresses from each
     object's refined points, in the frame of ``points``; all objects and draws in one batch.
@@ -348,9 +420,12 @@ def object_net_keypoints(
 
     With a refiner and ``appearance`` (obj_id -> :class:`~mv6d.pose.appearance.AppearanceModel`),
     the refined pose's near-symmetric twins are then refined ``twin_refine_steps`` times each and
-    scored by colour (:func:`pick_colour_twins`); an object whose best twin agrees with the
-    observed colours by more than ``twin_margin`` over its estimate takes that twin, refined
-    ``refine_steps`` times more.
+    scored by colour (:func:`pick_colour_twins`), the ``twin_finalists`` best refined
+    ``twin_finalist_steps`` more and scored again; an object whose best finalist agrees with the
+    observed colours by more than ``twin_margin`` over its estimate takes that twin, refined to
+    ``refine_steps`` steps after its first score. The observed colours are the object's share of ``colour_cloud``
+    (``(M, 3)`` points, same frame, and ``(M, 3)`` RGB 0..1; :func:`~mv6d.pose.appearance.
+    share_of_cloud`) where that share holds more points than its refined points, else theirs.
     """
     if not obj_ids:
         return {}
@@ -400,10 +475,11 @@ def object_net_keypoints(
             if appearance:
                 check_stop(should_stop)
                 first = torch.arange(len(obj_ids)) * draws  # each object's first crop
+                seen_pts, seen_rgb = _observed_colours(points, features, [refined_idx[o] for o in obj_ids], colour_cloud)
                 keypoints = pick_colour_twins(
                     refiner, pts_t[first], feats_t[first], classes[first], keypoints, model_kp[first],
-                    [points[refined_idx[o]] for o in obj_ids], [features[refined_idx[o], :3] for o in obj_ids],
-                    [appearance.get(o) for o in obj_ids], twin_margin, twin_refine_steps, refine_steps,
+                    seen_pts, seen_rgb, [appearance.get(o) for o in obj_ids], twin_margin, twin_refine_steps,
+                    refine_steps, twin_finalists, twin_finalist_steps,
                 )
     finally:
         for m, w in zip(nets, was):

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,6 +38,7 @@ __all__ = [
     "colour_agreement",
     "colour_agreements",
     "near_symmetries",
+    "share_of_cloud",
     "twin_poses",
 ]
 
@@ -161,6 +163,50 @@ def appearance_model(
     return AppearanceModel(np.asarray(surface, dtype=np.float64), rgb, centre, symmetries)
 
 
+def share_of_cloud(
+    cloud: np.ndarray, points: np.ndarray, members: Sequence[np.ndarray], gate_m: float = 0.01
+) -> list[np.ndarray]:
+    """Each object's share of a denser cloud of the same surfaces: the cloud points whose
+    nearest point of ``points`` is one of the object's members, within ``gate_m`` (a
+    nearest-neighbour transfer of the segmentation to the denser cloud).
+
+    Args:
+        cloud: ``(M, 3)`` the denser cloud.
+        points: ``(N, 3)`` the segmented points, same frame.
+        members: per object the indices into ``points`` of its points; an index listed for
+            several objects belongs to the first.
+        gate_m: largest distance to the nearest segmented point, metres (> 0).
+
+    Returns:
+        Per object the indices into ``cloud`` of its share, ascending.
+    """
+    c = np.asarray(cloud, dtype=np.float64)
+    p = np.asarray(points, dtype=np.float64)
+    if c.ndim != 2 or c.shape[1] != 3 or p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"cloud and points must be (M, 3) and (N, 3), got {c.shape} and {p.shape}")
+    if not gate_m > 0:
+        raise ValueError(f"gate_m must be > 0, got {gate_m}")
+    owner = np.full(len(p), -1, dtype=np.int64)
+    boxes = []
+    for i, m in enumerate(members):
+        m = np.asarray(m, dtype=np.int64)
+        owner[m[owner[m] < 0]] = i
+        if len(m):
+            boxes.append((p[m].min(axis=0) - gate_m, p[m].max(axis=0) + gate_m))
+    out = [np.zeros(0, dtype=np.int64) for _ in members]
+    if not boxes or not len(c):
+        return out
+    near = np.zeros(len(c), dtype=bool)  # only cloud points inside some member box are looked up
+    for lo, hi in boxes:
+        near |= ((c >= lo) & (c <= hi)).all(axis=1)
+    candidates = np.flatnonzero(near)
+    dist, nearest = cKDTree(p).query(c[candidates], distance_upper_bound=gate_m)
+    hit = np.isfinite(dist)
+    owners = owner[nearest[hit]]
+    candidates = candidates[hit]
+    return [candidates[owners == i] for i in range(len(members))]
+
+
 def twin_poses(R: np.ndarray, t: np.ndarray, model: AppearanceModel) -> tuple[np.ndarray, np.ndarray]:
     """``(K, 3, 3)`` rotations and ``(K, 3)`` translations of a pose's twins: the pose
     ``x -> R x + t`` composed with each near-symmetry about the model's centre (the identity
@@ -195,7 +241,7 @@ def colour_agreements(
     R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
     t = np.asarray(t, dtype=np.float64).reshape(-1, 3)
     local = np.einsum("knj,kji->kni", p[None] - t[:, None, :], R)  # (K, n, 3): R_k^T (p - t_k)
-    dist, idx = model.tree.query(local.reshape(-1, 3), distance_upper_bound=gate_m)
+    dist, idx = model.tree.query(local.reshape(-1, 3), distance_upper_bound=gate_m, workers=-1)
     on = np.isfinite(dist).reshape(len(R), len(p))  # (K, n)
     idx = np.where(on.reshape(-1), idx, 0).reshape(len(R), len(p))
     count = on.sum(axis=1)

@@ -113,6 +113,20 @@ class InferenceConfig:
     twin_refine_steps: int = 2
     """Refiner steps on every twin before it is scored (0 / 2 / 3 gave 79.9 / 82.3 / 81.9 there,
     tolerance 0.03, an earlier variant)."""
+    twin_finalists: int = 5
+    """The best twins of each object (by their first score) refined ``twin_finalist_steps``
+    times more and scored again before one is chosen. On those scenes, with the colour cloud, 2 /
+    3 / 5 finalists refined 4 steps more gave ADD(-S) AUC 85.3 / 85.3 / 85.5, against 84.9
+    choosing on the first score."""
+    twin_finalist_steps: int = 4
+    """Refiner steps on each finalist before its second score (3 finalists: 4 / 6 steps gave
+    85.3 / 85.4)."""
+    colour_points_per_view: int = 20000
+    """Points per view of the denser colour cloud the check reads (``LoaderConfig.
+    colour_points_per_view``, set by the run chain): each of its points belongs to the object
+    whose network point is nearest (within 1 cm). 0 reads the network's points alone, which
+    gives a small object only a few dozen; 20,000 / 40,000 / 80,000 gave ADD(-S) AUC 85.8 (85.0
+    with another draw) / 85.3 / 85.5 on those scenes, against 84.7 with 0."""
 
     def __post_init__(self) -> None:
         for name in ("bandwidth_m", "refine_radius_factor"):
@@ -121,8 +135,11 @@ class InferenceConfig:
                 math.isfinite(value) and value > 0
             ):
                 raise ValueError(f"InferenceConfig.{name} must be a finite number > 0, got {value!r}")
-        counts = ("min_points", "max_iter", "object_net_min_points", "object_net_passes", "object_net_draws")
-        for name, least in (*((n, 1) for n in counts), ("object_refine_steps", 0), ("twin_refine_steps", 0)):
+        counts = (
+            "min_points", "max_iter", "object_net_min_points", "object_net_passes", "object_net_draws", "twin_finalists",
+        )
+        zero_ok = ("object_refine_steps", "twin_refine_steps", "twin_finalist_steps", "colour_points_per_view")
+        for name, least in (*((n, 1) for n in counts), *((n, 0) for n in zero_ok)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
                 raise ValueError(f"InferenceConfig.{name} must be an int >= {least}, got {value!r}")
@@ -310,6 +327,7 @@ def poses_from_predictions(
     should_stop: Callable[[], bool] | None = None,
     class_obj_ids: Sequence[int] | None = None,
     appearance: Mapping[int, AppearanceModel] | None = None,
+    colour_cloud: tuple[torch.Tensor | np.ndarray, torch.Tensor | np.ndarray] | None = None,
 ) -> Trace:
     """Segment, vote, cluster and fit the pose of every class from point-wise predictions.
 
@@ -349,6 +367,9 @@ def poses_from_predictions(
         appearance: ``obj_id -> AppearanceModel`` (``ModelInfo.appearance``): with an
             ``object_refiner`` and ``cfg.colour_twins``, the objects whose near-symmetric twins
             are told apart by colour; None or empty: none.
+        colour_cloud: ``(M, 3)`` points (frame of ``points``) and ``(M, 3)`` RGB 0..1 of a
+            denser cloud of the same views (``MultiViewSample.colour_points`` / ``colour_rgb``)
+            that the colour check reads; None: it reads ``points`` and their colours.
 
     Returns:
         The :class:`Trace`; its ``timings_ms`` has every key of ``TIMING_KEYS`` but ``"network"``.
@@ -380,6 +401,11 @@ def poses_from_predictions(
             f"object_refiner must be an ObjectKeypointNet beside an object_net, got {type(object_refiner).__name__}"
             + ("" if object_net is not None else " without an object_net")
         )
+    cloud = None
+    if colour_cloud is not None:
+        cloud = tuple(np.asarray(a.cpu() if isinstance(a, torch.Tensor) else a, dtype=np.float64) for a in colour_cloud)
+        if len(cloud) != 2 or any(a.ndim != 2 or a.shape[1] != 3 for a in cloud) or len(cloud[0]) != len(cloud[1]):
+            raise ValueError(f"colour_cloud must be (M, 3) points and (M, 3) colours, got {[a.shape for a in cloud]}")
     T_wr = None if T_world_ref is None else validate_transform(T_world_ref, "T_world_ref")
     if T_wr is not None and T_wr.shape != (4, 4):
         raise ValueError(f"T_world_ref must have shape (4, 4), got {T_wr.shape}")
@@ -460,7 +486,8 @@ def poses_from_predictions(
             object_net, pts_v, feats.to(dtype), refined_idx, centres, clustered, cfg.object_net_passes,
             cfg.object_net_draws, object_refiner, keypoints_obj, cfg.object_refine_steps, should_stop,
             appearance=appearance if cfg.colour_twins else None, twin_margin=cfg.twin_margin,
-            twin_refine_steps=cfg.twin_refine_steps,
+            twin_refine_steps=cfg.twin_refine_steps, twin_finalists=cfg.twin_finalists,
+            twin_finalist_steps=cfg.twin_finalist_steps, colour_cloud=cloud,
             classes=classes,
         )
         refined_kp_votes = {}
