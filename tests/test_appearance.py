@@ -16,8 +16,11 @@ from mv6d.pose.appearance import (
     candidate_rotations,
     colour_agreement,
     near_symmetries,
+    share_of_cloud,
     twin_poses,
 )
+from mv6d.data.dataset import LoaderConfig
+from mv6d.pipeline import inference_loader
 from mv6d.pose.voting import InferenceConfig
 
 
@@ -149,7 +152,71 @@ def test_model_info_takes_colours_from_looks():
     assert set(info.appearance) == {1}  # object 7 is not in the set
 
 
-@pytest.mark.parametrize("field, value", [("twin_margin", -0.1), ("twin_margin", float("nan")), ("twin_refine_steps", -1), ("colour_twins", 1)])
+@pytest.mark.parametrize("field, value", [
+    ("twin_margin", -0.1), ("twin_margin", float("nan")), ("twin_refine_steps", -1), ("colour_twins", 1),
+    ("twin_finalists", 0), ("twin_finalist_steps", -1), ("colour_points_per_view", -5), ("colour_points_per_view", 2.5),
+])
 def test_inference_config_checks_the_twin_settings(field, value):
     with pytest.raises(ValueError, match=field):
         InferenceConfig(**{field: value})
+
+
+def test_share_of_cloud_matches_brute_force():
+    rng = np.random.default_rng(5)
+    points = rng.uniform(-0.1, 0.1, (300, 3))
+    cloud = rng.uniform(-0.12, 0.12, (4000, 3))
+    members = [np.arange(0, 100), np.arange(80, 180), np.array([], dtype=np.int64), np.arange(250, 300)]
+    gate = 0.015
+    shares = share_of_cloud(cloud, points, members, gate)
+    owner = np.full(300, -1)
+    for i, m in enumerate(members):  # an index of two objects belongs to the first
+        for j in m:
+            if owner[j] < 0:
+                owner[j] = i
+    d = np.linalg.norm(cloud[:, None, :] - points[None], axis=2)
+    nearest = d.argmin(axis=1)
+    expect = np.where(d.min(axis=1) <= gate, owner[nearest], -1)
+    assert len(shares) == 4 and len(shares[2]) == 0
+    for i, share in enumerate(shares):
+        assert np.array_equal(share, np.flatnonzero(expect == i))
+    assert sum(map(len, shares)) > 100  # the case is not empty
+    assert [len(x) for x in share_of_cloud(cloud[:0], points, members)] == [0, 0, 0, 0]
+    with pytest.raises(ValueError, match="gate_m"):
+        share_of_cloud(cloud, points, members, 0.0)
+    with pytest.raises(ValueError, match=r"\(M, 3\)"):
+        share_of_cloud(cloud[:, :2], points, members)
+
+
+def test_folded_point_mlp_matches_the_convolutions():
+    """In eval mode the object network folds each 1x1 conv + batch norm into one linear layer:
+    the same votes as the layers it replaces, to float rounding."""
+    net = ObjectKeypointNet(ObjectNetConfig(num_points=64, num_classes=3))
+    g = torch.Generator().manual_seed(0)
+    for m in net.modules():  # statistics and affine parameters away from the identity
+        if isinstance(m, torch.nn.BatchNorm1d):
+            m.running_mean.uniform_(-0.5, 0.5, generator=g)
+            m.running_var.uniform_(0.5, 2.0, generator=g)
+            m.weight.data.uniform_(0.5, 1.5, generator=g)
+            m.bias.data.uniform_(-0.2, 0.2, generator=g)
+    xyz = torch.randn(7, 64, 3, generator=g) * 0.03
+    feats = torch.rand(7, 64, 6, generator=g)
+    cls = torch.randint(0, 3, (7,), generator=g)
+    net.eval()
+    with torch.no_grad():
+        folded = net(xyz, feats, cls)
+        x = torch.cat([xyz * 10.0, feats], dim=-1).transpose(1, 2)
+        pooled = net.point_mlp(x).amax(dim=2, keepdim=True)  # the conv layers, in eval mode
+        onehot = torch.nn.functional.one_hot(cls, 3).float()[:, :, None]
+        reference = net.head(torch.cat([pooled, onehot], dim=1)).reshape(7, 1, -1, 3) / 10.0 - xyz[:, :, None, :]
+    assert torch.allclose(folded, reference, atol=1e-5)
+    net.train()  # training runs the layers themselves (batch statistics)
+    assert not torch.allclose(net(xyz, feats, cls), folded, atol=1e-3)
+
+
+def test_the_run_chain_adds_the_colour_cloud_only_where_the_check_runs():
+    loader = LoaderConfig(points_per_view=100)
+    assert inference_loader(loader, InferenceConfig(), True).colour_points_per_view == 20000
+    assert inference_loader(loader, InferenceConfig(colour_points_per_view=50), True).colour_points_per_view == 50
+    assert inference_loader(loader, InferenceConfig(colour_twins=False), True).colour_points_per_view == 0
+    assert inference_loader(loader, InferenceConfig(), False).colour_points_per_view == 0
+    assert inference_loader(loader, InferenceConfig(), True).points_per_view == 100

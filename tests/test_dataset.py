@@ -578,3 +578,35 @@ def test_budgeted_sample_matches_the_scene_read_independently(data):
         assert np.isfinite(full).all()  # only pixels with a normal were drawn
         R_ref_cam = s.T_ref_cam[i, :3, :3].double().numpy()
         np.testing.assert_allclose(s.normals[sel].numpy(), full @ R_ref_cam.T, atol=1e-6)
+
+
+def test_colour_cloud_is_drawn_apart_from_the_network_points(data):
+    """The colour cloud: points of the same fused views (each the back-projection of a pixel
+    whose colour it carries), its own draw, and the network's points unchanged by it."""
+    root, records = data
+    view_list = (1, 0, 2)
+    seeds = lambda: sample_seed_sequence(0, 0, 0, view_list)  # noqa: E731
+    plain = build_sample(records[0], view_list, KEYPOINTS, LoaderConfig(points_per_view=200), seeds())
+    assert plain.colour_points is None and plain.colour_rgb is None
+    cfg = LoaderConfig(points_per_view=200, colour_points_per_view=700)
+    s = build_sample(records[0], view_list, KEYPOINTS, cfg, seeds())
+    assert _same(s, plain) and torch.equal(s.rgb_points, plain.rgb_points)
+    assert s.colour_points.shape == (2100, 3) and s.colour_rgb.shape == (2100, 3)
+    assert torch.equal(s.colour_points, build_sample(records[0], view_list, KEYPOINTS, cfg, seeds()).colour_points)
+    # every colour point is the back-projection of some pixel of the full fused cloud, with its colour
+    full = build_sample(records[0], view_list, KEYPOINTS, ALL_POINTS, seeds())
+    ref = {tuple(np.round(p, 6)): tuple(np.round(c, 6)) for p, c in zip(full.points.numpy(), full.rgb_points.numpy())}
+    hits = [ref.get(tuple(np.round(p, 6))) for p in s.colour_points.numpy()]
+    # (the full cloud drops the pixels without a normal, about 6% of them here: the colour cloud keeps them)
+    assert sum(h is not None for h in hits) >= 0.9 * len(hits)
+    assert all(np.allclose(h, c, atol=1e-6) for h, c in zip(hits, s.colour_rgb.numpy()) if h is not None)
+    # not the network's draw
+    net = {tuple(np.round(p, 6)) for p in s.points.numpy()}
+    assert sum(tuple(np.round(p, 6)) in net for p in s.colour_points.numpy()) < 0.5 * 2100
+    batch = collate_multiview([s, s])
+    assert batch.colour_points.shape == (2, 2100, 3) and batch.colour_rgb.shape == (2, 2100, 3)
+    assert collate_multiview([plain]).colour_points is None
+    with pytest.raises(ValueError, match="colour_points or none"):
+        collate_multiview([s, plain])
+    with pytest.raises(ValueError, match="colour_points_per_view must be an int >= 0"):
+        LoaderConfig(colour_points_per_view=-1)

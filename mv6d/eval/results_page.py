@@ -249,7 +249,16 @@ def _inference_text(docs: Mapping[str, EvalDocument]) -> str:
         f"{inf['object_net_passes']} object-network passes per object, {inf['object_refine_steps']} refiner steps"
         + (
             f", then each pose's near-symmetric twins refined and told apart by the objects' colours (margin "
-            f"{inf['twin_margin']:g}; `mv6d.pose.appearance`, `docs/experiments.md`)"
+            f"{inf['twin_margin']:g}"
+            + (
+                f", the {inf['twin_finalists']} best of each object scored again after {inf['twin_finalist_steps']} "
+                f"more steps" if "twin_finalists" in inf else ""
+            )
+            + (
+                f", colours read from {inf['colour_points_per_view']:,} more points per view"
+                if inf.get("colour_points_per_view") else ""
+            )
+            + "; `mv6d.pose.appearance`, `docs/experiments.md`)"
             if inf.get("colour_twins")
             else ""
         )

@@ -103,8 +103,9 @@ class InferenceConfig:
     near-symmetric twin of each refined pose (a can turned about its axis, a box turned half a
     turn; ``mv6d.pose.appearance``) and keep the one whose colours agree best with the observed
     points. On 60 fresh FixCam scenes with the real YCB textures (ids 2009..2599, in no table) it
-    raised the shipped checkpoint's ADD(-S) AUC from 78.8 to 84.7 (docs/experiments.md, "Telling
-    near-symmetric poses apart by colour")."""
+    raised the shipped checkpoint's ADD(-S) AUC from 78.8 to 84.7, and to 85.5 with the colour
+    cloud and the finalists below (docs/experiments.md, "Telling near-symmetric poses apart by
+    colour")."""
     twin_margin: float = 0.1
     """A twin replaces the estimate only where its colour agreement (a mean correlation, -1..1)
     is higher by more than this. On those scenes 0.05 / 0.1 / 0.15 gave ADD(-S) AUC 84.4 / 84.7 /
