@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import re
 import shutil
+import time
 
 import cv2
 import numpy as np
@@ -179,3 +180,40 @@ def test_benchmark_probe_times_a_change_until_the_scene_is_drawn(page):
     assert r["tSettled"] >= r["tMetrics"]  # the scene frame comes after the text
     assert r["fusedChanged"]  # the frame that settled drew the new cloud
     assert r["bytes"] >= n * 3 * 4  # the new positions (float32) came over the websocket
+
+
+def _click_checkbox_labelled(page, label: str) -> None:
+    """Click the app checkbox whose row reads ``label`` (viser gives its inputs uuid ids)."""
+    found = page.evaluate(
+        """(label) => {
+            for (const box of document.querySelectorAll("input[type=checkbox]:not([id^='mantine'])")) {
+                let row = box.parentElement;
+                for (let i = 0; i < 6 && row; i++, row = row.parentElement) {
+                    if (row.querySelectorAll("input[type=checkbox]").length > 1) break;
+                    if (row.innerText.trim() === label) { box.click(); return true; }
+                }
+            }
+            return false;
+        }""",
+        label,
+    )
+    assert found, f"no checkbox labelled {label!r} on the page"
+
+
+def test_the_colour_check_checkbox_turns_the_check_and_its_cloud_off_and_on(page, app_url):
+    _, wb = app_url
+    page.wait_for_function("document.body.innerText.includes('Summary')", timeout=30000, polling=250)
+    assert wb.last.settings.inference.colour_twins
+    assert wb.last.sample.colour_points is not None  # the check reads the denser colour cloud
+    _click_checkbox_labelled(page, "colour check")
+    deadline = 60.0
+    start = time.monotonic()
+    while wb.last.settings.inference.colour_twins and time.monotonic() - start < deadline:
+        page.wait_for_timeout(250)
+    assert not wb.last.settings.inference.colour_twins
+    assert wb.last.sample.colour_points is None  # no cloud drawn for a check that does not run
+    _click_checkbox_labelled(page, "colour check")
+    start = time.monotonic()
+    while not wb.last.settings.inference.colour_twins and time.monotonic() - start < deadline:
+        page.wait_for_timeout(250)
+    assert wb.last.settings.inference.colour_twins and wb.last.sample.colour_points is not None
