@@ -33,7 +33,7 @@ from types import SimpleNamespace
 
 import torch
 
-from mv6d.model import MODEL_PRESETS, MV6DNet, count_parameters, model_config, pointnet2
+from mv6d.model import MODEL_PRESETS, MV6DNet, count_parameters, model_config, object_keypoints, pointnet2
 from mv6d.model.config import ModelConfig
 from mv6d.pose import meanshift
 
@@ -91,14 +91,18 @@ def pointnet_ops(impl: str) -> Iterator[None]:
     from dense ``(B, M, N)`` distance chunks (the package's device-independent paths, still used
     off the CPU; the same indices, ``tests/test_pointnet2.py``), and the mean shift's vote sets
     in one padded batch (``DEFAULT_BUCKET_OVERHEAD = inf``) with the earlier orientation of its kernel-sum
-    product (the same modes up to rounding, ``tests/test_meanshift.py``). Patched in where the
-    set abstraction and the mean shift look them up.
+    product (the same modes up to rounding, ``tests/test_meanshift.py``), and the object
+    networks' point MLP as 1x1 convolutions rather than folded linear layers (the same votes to
+    float rounding, ``tests/test_appearance.py``). Patched in where the set abstraction, the mean
+    shift and the object networks look them up.
     """
     if impl not in IMPLS:
         raise ValueError(f"impl must be one of {IMPLS}, got {impl!r}")
     saved = pointnet2.farthest_point_sample, pointnet2.ball_query_multi, pointnet2.three_nn
     saved_ms = meanshift._weighted_sums, meanshift.DEFAULT_BUCKET_OVERHEAD
+    saved_fold = object_keypoints._foldable
     if impl == "old":
+        object_keypoints._foldable = lambda mlp: False
         pointnet2.farthest_point_sample = _torch_loop_fps
         pointnet2.ball_query_multi = pointnet2._ball_query_multi_dense
         pointnet2.three_nn = pointnet2._three_nn_dense
@@ -109,6 +113,7 @@ def pointnet_ops(impl: str) -> Iterator[None]:
     finally:
         pointnet2.farthest_point_sample, pointnet2.ball_query_multi, pointnet2.three_nn = saved
         meanshift._weighted_sums, meanshift.DEFAULT_BUCKET_OVERHEAD = saved_ms
+        object_keypoints._foldable = saved_fold
 
 
 def _timed(fn: Callable[[], None], repeats: int, impls: Sequence[str] = ("new",)) -> dict[str, dict[str, float]]:
