@@ -16,8 +16,11 @@ an ADD-S under 2 cm). This module
    which ignores the light's overall brightness and tint).
 
 ``mv6d.model.object_keypoints.object_net_keypoints`` uses it after the refiner: every twin of the
-estimate is refined and scored, and the estimate is replaced only where a twin agrees clearly
-better (``InferenceConfig.hypothesis_margin``).
+estimate is refined and scored, the best few again after more refiner steps, and the estimate is
+replaced only where a twin agrees clearly better (``InferenceConfig.twin_margin``). The observed
+colours are the object's share of a denser cloud of the same views (:func:`share_of_cloud`,
+``InferenceConfig.colour_points_per_view``): at the network's 2,048 points per view a small
+object has only a few dozen points, too few to score.
 """
 
 from __future__ import annotations
