@@ -17,9 +17,9 @@ trace and the same per-object errors everywhere:
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import time
 from collections.abc import Callable, Mapping, Sequence
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
