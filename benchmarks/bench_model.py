@@ -31,10 +31,12 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from types import SimpleNamespace
 
+import numpy as np
 import torch
 
-from mv6d.model import MODEL_PRESETS, MV6DNet, count_parameters, model_config, object_keypoints, pointnet2
+from mv6d.model import MODEL_PRESETS, MV6DNet, channels_last, count_parameters, model_config, object_keypoints, pointnet2
 from mv6d.model.config import ModelConfig
+from mv6d.model.heads import MV6DHeads
 from mv6d.pose import meanshift
 
 IMPLS = ("old", "new")
@@ -83,6 +85,37 @@ def _one_batch_weighted_sums(x, ops, bandwidth, workspace):  # noqa: ANN001, ANN
     return torch.bmm(weights, ops.mean_rhs)
 
 
+def _conv_heads_forward(self: MV6DHeads, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The heads as before: each its own 1x1 convolutions on ``(B, C, N)``."""
+    B, _, N = features.shape
+    seg = self.segmentation(features).transpose(1, 2).contiguous()
+    centre = self.centre(features).transpose(1, 2).contiguous()
+    keypoints = self.keypoints(features).transpose(1, 2).contiguous().view(B, N, self.num_keypoints, 3)
+    return seg, centre, keypoints
+
+
+def _two_pass_colour_agreements(points, rgb, R, t, model, gate_m=0.01, min_matches=20):  # noqa: ANN001, ANN202
+    """The colour score as before: Pearson's r from centred ``(K, n, 3)`` copies (the package's
+    one-pass sums give the same scores to 1e-12, ``tests/test_appearance.py``)."""
+    p = np.asarray(points, dtype=np.float64)
+    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
+    t = np.asarray(t, dtype=np.float64).reshape(-1, 3)
+    local = np.einsum("knj,kji->kni", p[None] - t[:, None, :], R)
+    dist, idx = model.tree.query(local.reshape(-1, 3), distance_upper_bound=gate_m, workers=-1)
+    on = np.isfinite(dist).reshape(len(R), len(p))
+    idx = np.where(on.reshape(-1), idx, 0).reshape(len(R), len(p))
+    count = on.sum(axis=1)
+    w = on[..., None].astype(np.float64)
+    a = np.broadcast_to(np.asarray(rgb, dtype=np.float64), (len(R), len(p), 3))
+    b = model.colours[idx]
+    n = np.maximum(count, 1)[:, None]
+    a = (a - ((w * a).sum(axis=1) / n)[:, None, :]) * w
+    b = (b - ((w * b).sum(axis=1) / n)[:, None, :]) * w
+    denom = np.sqrt((a * a).sum(axis=1) * (b * b).sum(axis=1))
+    corr = np.where(denom > 1e-12, (a * b).sum(axis=1) / np.maximum(denom, 1e-12), 0.0)
+    return np.where(count >= min_matches, corr.mean(axis=1), -np.inf)
+
+
 @contextmanager
 def pointnet_ops(impl: str) -> Iterator[None]:
     """Run with the package's CPU ops (``"new"``) or the earlier ones (``"old"``).
@@ -92,17 +125,20 @@ def pointnet_ops(impl: str) -> Iterator[None]:
     off the CPU; the same indices, ``tests/test_pointnet2.py``), and the mean shift's vote sets
     in one padded batch (``DEFAULT_BUCKET_OVERHEAD = inf``) with the earlier orientation of its kernel-sum
     product (the same modes up to rounding, ``tests/test_meanshift.py``), and the object
-    networks' point MLP as 1x1 convolutions rather than folded linear layers (the same votes to
-    float rounding, ``tests/test_appearance.py``). Patched in where the set abstraction, the mean
-    shift and the object networks look them up.
+    networks' point MLP and the three heads as 1x1 convolutions rather than matrix products on
+    channels-last points (the same results to float rounding, ``tests/test_channels_last.py``),
+    and the colour score from centred copies. Patched in where the set abstraction, the mean
+    shift, the heads and the object networks look them up.
     """
     if impl not in IMPLS:
         raise ValueError(f"impl must be one of {IMPLS}, got {impl!r}")
     saved = pointnet2.farthest_point_sample, pointnet2.ball_query_multi, pointnet2.three_nn
     saved_ms = meanshift._weighted_sums, meanshift.DEFAULT_BUCKET_OVERHEAD
-    saved_fold = object_keypoints._foldable
+    saved_layers = channels_last.foldable, MV6DHeads.forward, object_keypoints.colour_agreements
     if impl == "old":
-        object_keypoints._foldable = lambda mlp: False
+        channels_last.foldable = lambda mlp: False
+        MV6DHeads.forward = _conv_heads_forward
+        object_keypoints.colour_agreements = _two_pass_colour_agreements
         pointnet2.farthest_point_sample = _torch_loop_fps
         pointnet2.ball_query_multi = pointnet2._ball_query_multi_dense
         pointnet2.three_nn = pointnet2._three_nn_dense
@@ -113,7 +149,7 @@ def pointnet_ops(impl: str) -> Iterator[None]:
     finally:
         pointnet2.farthest_point_sample, pointnet2.ball_query_multi, pointnet2.three_nn = saved
         meanshift._weighted_sums, meanshift.DEFAULT_BUCKET_OVERHEAD = saved_ms
-        object_keypoints._foldable = saved_fold
+        channels_last.foldable, MV6DHeads.forward, object_keypoints.colour_agreements = saved_layers
 
 
 def _timed(fn: Callable[[], None], repeats: int, impls: Sequence[str] = ("new",)) -> dict[str, dict[str, float]]:

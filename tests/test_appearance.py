@@ -15,6 +15,7 @@ from mv6d.pose.appearance import (
     appearance_model,
     candidate_rotations,
     colour_agreement,
+    colour_agreements,
     near_symmetries,
     share_of_cloud,
     twin_poses,
@@ -95,6 +96,38 @@ def test_colour_agreement_prefers_the_true_pose_and_ignores_light_level():
     assert max(twins) < true - 0.1  # by more than the default margin
     # a pose that leaves the points off the surface scores -inf
     assert colour_agreement(observed, rgb, R_true, t_true + 0.5, app) == float("-inf")
+
+
+def test_colour_agreements_match_brute_force_pearson():
+    """Every pose's score against brute-force nearest samples and numpy's correlation, with noisy
+    colours, points off the surface, a channel constant on the observed side and a pose with too
+    few matches."""
+    mesh = _striped_can()
+    pts = trimesh.sample.sample_surface_even(mesh, 1500, seed=2)[0]
+    app = appearance_model(mesh, pts, 0.12, samples=3000)  # few, for the brute force
+    rng = np.random.default_rng(5)
+    facing = app.surface[:, 0] > 0.0
+    local = app.surface[facing][::3] + rng.normal(0, 0.003, (int(facing.sum() + 2) // 3, 3))
+    local[:40] += 0.05  # off the surface
+    rgb = np.clip(app.colours[facing][::3] + rng.normal(0, 0.05, local.shape), 0, 1)
+    rgb[:, 1] = 0.5  # green constant: counts 0
+    R0 = Rotation.from_euler("xyz", [10, 50, -20], degrees=True).as_matrix()
+    t0 = np.array([0.05, 0.02, 0.6])
+    observed = local @ R0.T + t0
+    Rs, ts = twin_poses(R0, t0, app)
+    Rs, ts = np.concatenate([Rs, R0[None]]), np.concatenate([ts, t0[None] + 0.3])  # the last: no matches
+    got = colour_agreements(observed, rgb, Rs, ts, app)
+    for k, (R, t) in enumerate(zip(Rs, ts)):
+        q = (observed - t) @ R
+        d = np.sqrt(((q[:, None, :] - app.surface[None]) ** 2).sum(-1))
+        on = d.min(axis=1) <= 0.01
+        if on.sum() < 20:
+            assert got[k] == float("-inf")
+            continue
+        b = app.colours[d.argmin(axis=1)[on]]
+        r = [np.corrcoef(rgb[on, c], b[:, c])[0, 1] if rgb[on, c].std() > 0 and b[:, c].std() > 0 else 0.0 for c in range(3)]
+        assert got[k] == pytest.approx(np.mean(r), abs=1e-9)
+    assert np.isfinite(got[:-1]).all() and got[-1] == float("-inf")
 
 
 def test_appearance_model_needs_colours():

@@ -2,6 +2,10 @@
 
 Each head is a shared MLP (1x1 conv1d + batch norm + ReLU per hidden width) ending in a linear
 1x1 conv1d. Offsets follow ``mv6d/conventions.md``: ``offset = target - point``, metres.
+
+In eval mode the three heads run on channels-last points as matrix products, each batch norm
+folded into its convolution and their first layers (which read the same features) as one
+(``mv6d.model.channels_last``); training runs the layers themselves.
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from mv6d.model import channels_last
 from mv6d.model.pointnet2 import SharedMLP
 
 __all__ = ["PointwiseHead", "MV6DHeads"]
@@ -49,8 +54,21 @@ class MV6DHeads(nn.Module):
         if features.ndim != 3 or features.shape[1] != self.in_channels:
             raise ValueError(f"features must be (B, {self.in_channels}, N), got {tuple(features.shape)}")
         B, _, N = features.shape
-        # Contiguous point-major outputs, so that callers may .view() them.
-        seg = self.segmentation(features).transpose(1, 2).contiguous()
-        centre = self.centre(features).transpose(1, 2).contiguous()
-        keypoints = self.keypoints(features).transpose(1, 2).contiguous().view(B, N, self.num_keypoints, 3)
-        return seg, centre, keypoints
+        heads = (self.segmentation, self.centre, self.keypoints)
+        if self.training or not all(len(h[0]) and channels_last.foldable(h[0]) for h in heads):
+            # contiguous point-major outputs, so that callers may .view() them
+            seg = self.segmentation(features).transpose(1, 2).contiguous()
+            centre = self.centre(features).transpose(1, 2).contiguous()
+            keypoints = self.keypoints(features).transpose(1, 2).contiguous()
+            return seg, centre, keypoints.view(B, N, self.num_keypoints, 3)
+        # eval: folded layers on channels-last points, the heads' first layers as one product
+        folded = [channels_last.folded_layers(h[0]) for h in heads]
+        first = torch.matmul(features.transpose(1, 2), torch.cat([f[0][0] for f in folded]).T)  # (B, N, sum C)
+        first += torch.cat([f[0][1] for f in folded])
+        parts = first.relu_().view(B * N, -1).split([f[0][0].shape[0] for f in folded], dim=1)
+        outs = []
+        for head, layers, x in zip(heads, folded, parts):
+            for weight, bias in layers[1:]:
+                x = nn.functional.linear(x, weight, bias).relu_()
+            outs.append(nn.functional.linear(x, head[1].weight.flatten(1), head[1].bias).view(B, N, -1))
+        return outs[0], outs[1], outs[2].view(B, N, self.num_keypoints, 3)

@@ -27,6 +27,7 @@ import torch
 from torch import nn
 
 from mv6d.data.objects import CLASS_OBJ_IDS
+from mv6d.model import channels_last
 from mv6d.model.config import ObjectNetConfig
 from mv6d.model.heads import PointwiseHead
 from mv6d.model.pointnet2 import SharedMLP
@@ -50,29 +51,6 @@ XYZ_SCALE = 10.0
 
 CROP_FEATURE_CHANNELS = 6
 """Per-point features of a crop besides xyz: RGB (0..1) then the unit normal."""
-
-
-def _foldable(mlp: nn.Sequential) -> bool:
-    """True for a stack of (1x1 conv without bias, batch norm with running statistics, ReLU)."""
-    layers = list(mlp)
-    return len(layers) % 3 == 0 and all(
-        isinstance(c, nn.Conv1d) and c.bias is None and isinstance(n, nn.BatchNorm1d) and n.running_mean is not None
-        and isinstance(r, nn.ReLU)
-        for c, n, r in zip(layers[::3], layers[1::3], layers[2::3])
-    )
-
-
-def _folded_point_mlp(mlp: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
-    """``mlp`` in eval mode on channels-last points ``(B, P, C_in) -> (B, P, C_out)``: each 1x1
-    convolution and the batch norm after it folded into one linear layer, which PyTorch runs as
-    one matrix product (the 1x1 ``conv1d`` takes a slower path on the CPU; the results agree
-    to float rounding)."""
-    layers = list(mlp)
-    for conv, norm in zip(layers[::3], layers[1::3]):
-        scale = norm.weight / torch.sqrt(norm.running_var + norm.eps)
-        weight = conv.weight[:, :, 0] * scale[:, None]
-        x = torch.relu(nn.functional.linear(x, weight, norm.bias - norm.running_mean * scale))
-    return x
 
 
 class ObjectKeypointNet(nn.Module):
@@ -108,10 +86,10 @@ class ObjectKeypointNet(nn.Module):
         # Decimetres in and out: offsets of a few centimetres then weigh like the unit-scale
         # colours and normals in the first layer.
         x = torch.cat([xyz * XYZ_SCALE, features], dim=-1)  # (B, P, 9)
-        if self.training or not _foldable(self.point_mlp):
+        if self.training or not channels_last.foldable(self.point_mlp):
             pooled = self.point_mlp(x.transpose(1, 2)).amax(dim=2, keepdim=True)  # (B, C, 1)
-        else:
-            pooled = _folded_point_mlp(self.point_mlp, x).amax(dim=1)[:, :, None]
+        else:  # eval: folded linear layers on channels-last points, the max pool in chunks
+            pooled = channels_last.pooled_folded_mlp(self.point_mlp, x)[:, :, None]
         onehot = nn.functional.one_hot(class_index, self.cfg.num_classes).to(xyz.dtype)[:, :, None]
         keypoints = self.head(torch.cat([pooled, onehot], dim=1)).reshape(B, 1, self.cfg.num_keypoints + 1, 3)
         keypoints = keypoints / XYZ_SCALE

@@ -241,21 +241,23 @@ def colour_agreements(
         ``(K,)`` the agreements, -1..1 or -inf.
     """
     p = np.asarray(points, dtype=np.float64)
+    a = np.asarray(rgb, dtype=np.float64)
     R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
     t = np.asarray(t, dtype=np.float64).reshape(-1, 3)
-    local = np.einsum("knj,kji->kni", p[None] - t[:, None, :], R)  # (K, n, 3): R_k^T (p - t_k)
+    local = p @ R - t[:, None, :] @ R  # (K, n, 3): R_k^T (p - t_k)
     dist, idx = model.tree.query(local.reshape(-1, 3), distance_upper_bound=gate_m, workers=-1)
     on = np.isfinite(dist).reshape(len(R), len(p))  # (K, n)
-    idx = np.where(on.reshape(-1), idx, 0).reshape(len(R), len(p))
-    count = on.sum(axis=1)
-    w = on[..., None].astype(np.float64)  # (K, n, 1)
-    a = np.broadcast_to(np.asarray(rgb, dtype=np.float64), (len(R), len(p), 3))
-    b = model.colours[idx]  # (K, n, 3)
+    w = on.astype(np.float64)
+    count = w.sum(axis=1)
+    b = model.colours[np.where(on, idx.reshape(on.shape), 0)] * w[..., None]  # (K, n, 3), 0 off the surface
+    # Pearson's r from the sums over the matched points (one pass over the (K, n, 3) colours)
     n = np.maximum(count, 1)[:, None]
-    a = (a - ((w * a).sum(axis=1) / n)[:, None, :]) * w
-    b = (b - ((w * b).sum(axis=1) / n)[:, None, :]) * w
-    denom = np.sqrt((a * a).sum(axis=1) * (b * b).sum(axis=1))  # (K, 3)
-    corr = np.where(denom > 1e-12, (a * b).sum(axis=1) / np.maximum(denom, 1e-12), 0.0)
+    sa, sb = w @ a, b.sum(axis=1)  # (K, 3)
+    var_a = w @ (a * a) - sa * sa / n
+    var_b = np.einsum("knc,knc->kc", b, b) - sb * sb / n
+    cov = np.einsum("knc,nc->kc", b, a) - sa * sb / n
+    varies = (var_a > 1e-9 * n) & (var_b > 1e-9 * n)  # a channel constant to rounding counts 0
+    corr = np.where(varies, cov / np.sqrt(np.where(varies, var_a * var_b, 1.0)), 0.0)
     return np.where(count >= min_matches, corr.mean(axis=1), -np.inf)
 
 
