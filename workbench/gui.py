@@ -225,7 +225,7 @@ class Controls:
                 "colour check", state.colour_twins is not False, disabled=not has_refiner,
                 hint="Tell near-symmetric poses (a can turned about its axis, a box turned over) apart by the "
                 "objects' colours, after the refiner; off: inference in about a quarter of the time "
-                "(3 views on two cores: 0.3 s against 1.0 s)",
+                "(3 views on two cores: 0.24 s against 1.0 s)",
             )  # fmt: skip
             if not has_refiner:
                 gui.add_markdown("*This checkpoint has no object refiner.*")
