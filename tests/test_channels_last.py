@@ -57,7 +57,7 @@ def test_heads_fold_their_batch_norms_in_eval_mode_and_train_as_convolutions(wid
         assert torch.equal(p, q)
 
 
-def test_pooled_folded_mlp_is_the_max_pool_of_the_folded_layers_in_any_chunks():
+def test_pooled_folded_mlp_is_the_max_pool_of_the_convolutions_in_any_chunks():
     torch.manual_seed(0)
     mlp = SharedMLP(9, (16, 32, 48), dims=1)
     _perturb_norms(mlp, 3)
@@ -65,7 +65,6 @@ def test_pooled_folded_mlp_is_the_max_pool_of_the_folded_layers_in_any_chunks():
     x = torch.randn(11, 37, 9)
     with torch.no_grad():
         reference = mlp(x.transpose(1, 2)).amax(dim=2)  # the convolutions
-        assert torch.allclose(channels_last.folded_mlp(mlp, x).amax(dim=1), reference, atol=1e-5)
         for rows in (1, 37, 100, 10_000):  # one crop per chunk, partial chunks, all at once
             assert torch.allclose(channels_last.pooled_folded_mlp(mlp, x, rows_per_chunk=rows), reference, atol=1e-5)
     assert channels_last.foldable(mlp)

@@ -13,7 +13,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-__all__ = ["foldable", "folded_layers", "folded_mlp", "pooled_folded_mlp"]
+__all__ = ["foldable", "folded_layers", "pooled_folded_mlp"]
 
 POOL_ROWS_PER_CHUNK = 2048
 """Points per chunk of :func:`pooled_folded_mlp`: the widest layer's output of a chunk (2,048 x
@@ -42,16 +42,10 @@ def folded_layers(mlp: nn.Sequential) -> list[tuple[torch.Tensor, torch.Tensor]]
     return out
 
 
-def folded_mlp(mlp: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
-    """A :func:`foldable` ``mlp`` in eval mode on channels-last ``x (..., C_in) -> (..., C_out)``."""
-    for weight, bias in folded_layers(mlp):
-        x = F.linear(x, weight, bias).relu_()
-    return x
-
-
 def pooled_folded_mlp(mlp: nn.Sequential, x: torch.Tensor, rows_per_chunk: int = POOL_ROWS_PER_CHUNK) -> torch.Tensor:
-    """``folded_mlp(mlp, x).amax(dim=1)`` for ``x (B, P, C_in) -> (B, C_out)``, in chunks of
-    crops, the last layer's bias and ReLU after the max pool: both are monotone per channel, so
+    """A :func:`foldable` ``mlp`` in eval mode on channels-last points ``x (B, P, C_in)``,
+    max-pooled over the points: ``(B, C_out)``. In chunks of crops, the last layer's bias and
+    ReLU after the max pool: both are monotone per channel, so
     ``max_p relu(y_p + b) = relu(max_p y_p + b)`` holds in floating point too, and the widest
     tensor is written once and read once."""
     layers = folded_layers(mlp)

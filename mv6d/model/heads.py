@@ -55,7 +55,7 @@ class MV6DHeads(nn.Module):
             raise ValueError(f"features must be (B, {self.in_channels}, N), got {tuple(features.shape)}")
         B, _, N = features.shape
         heads = (self.segmentation, self.centre, self.keypoints)
-        if self.training or not all(len(h[0]) and channels_last.foldable(h[0]) for h in heads):
+        if self.training or not all(channels_last.foldable(h[0]) for h in heads):
             # contiguous point-major outputs, so that callers may .view() them
             seg = self.segmentation(features).transpose(1, 2).contiguous()
             centre = self.centre(features).transpose(1, 2).contiguous()
