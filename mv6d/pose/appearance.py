@@ -199,10 +199,12 @@ def share_of_cloud(
     out = [np.zeros(0, dtype=np.int64) for _ in members]
     if not boxes or not len(c):
         return out
-    near = np.zeros(len(c), dtype=bool)  # only cloud points inside some member box are looked up
-    for lo, hi in boxes:
-        near |= ((c >= lo) & (c <= hi)).all(axis=1)
-    candidates = np.flatnonzero(near)
+    # only cloud points inside some member box are looked up; (M, boxes) tests, one axis at a time
+    lo, hi = (np.stack(b) for b in zip(*boxes))
+    inside = (c[:, :1] >= lo[None, :, 0]) & (c[:, :1] <= hi[None, :, 0])
+    for axis in (1, 2):
+        inside &= (c[:, axis : axis + 1] >= lo[None, :, axis]) & (c[:, axis : axis + 1] <= hi[None, :, axis])
+    candidates = np.flatnonzero(inside.any(axis=1))
     dist, nearest = cKDTree(p).query(c[candidates], distance_upper_bound=gate_m)
     hit = np.isfinite(dist)
     owners = owner[nearest[hit]]
