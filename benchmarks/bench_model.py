@@ -16,8 +16,9 @@ and prints the ratio; ``--points-per-view`` overrides the preset's.
 Run: ``python benchmarks/bench_model.py [--preset cpu] [--threads 2] [--repeats 5] [--profile]
 [--impl old|new|both] [--points-per-view P] [--ops] [--amp bf16]``; ``--amp bf16`` runs the training step
 under CPU bf16 autocast (as ``mv6d train --amp bf16``); ``--ops`` times each CPU op alone
-(farthest point sampling, ball query, three nearest neighbours, the centre voting's mean shift),
-the earlier form beside the current one, at 3 views x 2,048 points.
+(farthest point sampling, ball query, three nearest neighbours, the centre voting's mean shift,
+and in eval mode the heads, an object network's point MLP and the colour score), the earlier
+form beside the current one, at 3 views x 2,048 points.
 """
 
 from __future__ import annotations
@@ -33,11 +34,12 @@ from types import SimpleNamespace
 
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 
 from mv6d.model import MODEL_PRESETS, MV6DNet, channels_last, count_parameters, model_config, object_keypoints, pointnet2
-from mv6d.model.config import ModelConfig
+from mv6d.model.config import ModelConfig, ObjectNetConfig
 from mv6d.model.heads import MV6DHeads
-from mv6d.pose import meanshift
+from mv6d.pose import appearance, meanshift
 
 IMPLS = ("old", "new")
 
@@ -322,7 +324,43 @@ def bench_ops(num_threads: int, repeats: int, points_per_view: int = 2048, num_v
         new_ms.append(time.perf_counter() - start)
     rows.append((f"mean shift, centre voting: {len(sizes)} sets of {min(sizes)}-{max(sizes)} votes",
                  1000 * statistics.median(old_ms), 1000 * statistics.median(new_ms)))  # fmt: skip
-    return rows
+    return rows + _eval_layer_ops(N, repeats)
+
+
+def _eval_layer_ops(num_points: int, repeats: int, crops: int = 250) -> list[tuple[str, float, float]]:
+    """The eval-mode layers of the current code beside their earlier forms: the cpu preset's
+    heads on ``num_points`` fused features, an object network's point MLP on ``crops`` crops (the
+    colour check's twins of a scene), and the colour score of 25 poses of 2,048 observed points
+    against 30,000 model surface samples. Random weights and batch-norm statistics."""
+    g = torch.Generator().manual_seed(1)
+    cfg = model_config("cpu")
+    net = MV6DNet(dataclasses.replace(cfg, object_net=ObjectNetConfig(num_classes=cfg.num_classes))).eval()
+    for m in net.modules():
+        if isinstance(m, torch.nn.BatchNorm1d):
+            m.running_mean.uniform_(-0.5, 0.5, generator=g)
+            m.running_var.uniform_(0.5, 2.0, generator=g)
+    features = torch.randn(1, net.heads.in_channels, num_points, generator=g)
+    mlp = net.object_net.point_mlp
+    crop = torch.randn(crops, net.object_net.cfg.num_points, mlp[0].in_channels, generator=g)
+    rng = np.random.default_rng(1)
+    surface = rng.normal(size=(30_000, 3)) * 0.04
+    model = appearance.AppearanceModel(surface, rng.random((30_000, 3)), np.zeros(3), np.eye(3)[None])
+    seen = surface[:2048] + rng.normal(0, 0.002, (2048, 3))
+    seen_rgb = rng.random((2048, 3))
+    R = Rotation.random(25, random_state=1).as_matrix()
+    t = rng.normal(0, 0.003, (25, 3))
+
+    with torch.no_grad():
+        ops = (
+            (f"heads, eval, {num_points:,} points", lambda: _conv_heads_forward(net.heads, features),
+             lambda: net.heads(features)),
+            (f"object network point MLP + max pool, eval, {crops} crops of {crop.shape[1]} points",
+             lambda: mlp(crop.transpose(1, 2)).amax(dim=2), lambda: channels_last.pooled_folded_mlp(mlp, crop)),
+            ("colour score, 25 poses x 2,048 points, 30,000 surface samples",
+             lambda: _two_pass_colour_agreements(seen, seen_rgb, R, t, model),
+             lambda: appearance.colour_agreements(seen, seen_rgb, R, t, model)),
+        )  # fmt: skip
+        return [(name, *_timed_pair(old, new, repeats)) for name, old, new in ops]
 
 
 def _timed_pair(old: Callable[[], None], new: Callable[[], None], repeats: int) -> tuple[float, float]:
