@@ -198,10 +198,10 @@ def refine_keypoints(
     return torch.where(keep, refined, keypoints)
 
 
-MAX_SCORED_POINTS = 2048
+MAX_SCORED_POINTS = 1024
 """Observed points a colour score reads per object (evenly strided where there are more). With
-the 20,000-point colour cloud, 512 / 1,024 / 2,048 gave ADD(-S) AUC 85.4 / 85.6 / 85.8 on the
-tuning scenes of ``InferenceConfig.colour_points_per_view``."""
+the 20,000-point colour cloud and 15,000 surface samples per model, 1,024 / 2,048 gave ADD(-S)
+AUC 85.9 / 85.8 on the tuning scenes of ``InferenceConfig.colour_points_per_view``."""
 
 
 def _pose_of(model_kp: np.ndarray, keypoints: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
@@ -337,12 +337,15 @@ def pick_colour_twins(
     final_kp = refined(final_owners, cand[torch.as_tensor([i for _, i in finals], device=cand.device)], finalist_steps)
     R_f, t_f, fitted_f = _fit_each(model_np[final_owners], final_kp.detach().cpu().double().numpy())
     best: dict[int, tuple[float, int]] = {}
-    for j, b in enumerate(final_owners):
-        if not fitted_f[j]:
+    owners_f = np.asarray(final_owners)
+    for b in dict.fromkeys(final_owners):  # one nearest-neighbour query per object's finalists
+        rows_f = np.flatnonzero((owners_f == b) & fitted_f)
+        if not len(rows_f):
             continue
-        score = float(colour_agreements(*seen[b], R_f[j][None], t_f[j][None], appearance[b])[0])
-        if score > own_score[b] + margin and (b not in best or score > best[b][0]):
-            best[b] = (score, j)
+        scores = colour_agreements(*seen[b], R_f[rows_f], t_f[rows_f], appearance[b])
+        j = int(rows_f[np.argmax(scores)])  # the first of equal scores, as in finalist order
+        if scores.max() > own_score[b] + margin:
+            best[b] = (float(scores.max()), j)
     if not best:
         return keypoints
     rows = list(best)
