@@ -39,6 +39,7 @@ from scipy.spatial.transform import Rotation
 from mv6d.model import MODEL_PRESETS, MV6DNet, channels_last, count_parameters, model_config, object_keypoints, pointnet2
 from mv6d.model.config import ModelConfig, ObjectNetConfig
 from mv6d.model.heads import MV6DHeads
+from mv6d.model.pspnet import PSPNet
 from mv6d.pose import appearance, meanshift
 
 IMPLS = ("old", "new")
@@ -129,7 +130,8 @@ def pointnet_ops(impl: str) -> Iterator[None]:
     product (the same modes up to rounding, ``tests/test_meanshift.py``), and the object
     networks' point MLP and the three heads as 1x1 convolutions rather than matrix products on
     channels-last points (the same results to float rounding, ``tests/test_channels_last.py``),
-    and the colour score from centred copies. Patched in where the set abstraction, the mean
+    the colour score from centred copies, and the CNN's training passes on the contiguous layout
+    rather than channels-last memory. Patched in where the set abstraction, the mean
     shift, the heads and the object networks look them up.
     """
     if impl not in IMPLS:
@@ -137,7 +139,9 @@ def pointnet_ops(impl: str) -> Iterator[None]:
     saved = pointnet2.farthest_point_sample, pointnet2.ball_query_multi, pointnet2.three_nn
     saved_ms = meanshift._weighted_sums, meanshift.DEFAULT_BUCKET_OVERHEAD
     saved_layers = channels_last.foldable, MV6DHeads.forward, object_keypoints.colour_agreements
+    saved_layout = PSPNet.channels_last_training
     if impl == "old":
+        PSPNet.channels_last_training = False
         channels_last.foldable = lambda mlp: False
         MV6DHeads.forward = _conv_heads_forward
         object_keypoints.colour_agreements = _two_pass_colour_agreements
@@ -152,6 +156,7 @@ def pointnet_ops(impl: str) -> Iterator[None]:
         pointnet2.farthest_point_sample, pointnet2.ball_query_multi, pointnet2.three_nn = saved
         meanshift._weighted_sums, meanshift.DEFAULT_BUCKET_OVERHEAD = saved_ms
         channels_last.foldable, MV6DHeads.forward, object_keypoints.colour_agreements = saved_layers
+        PSPNet.channels_last_training = saved_layout
 
 
 def _timed(fn: Callable[[], None], repeats: int, impls: Sequence[str] = ("new",)) -> dict[str, dict[str, float]]:

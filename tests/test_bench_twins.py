@@ -15,6 +15,7 @@ import bench_model  # noqa: E402
 
 from mv6d.model import MV6DNet, channels_last, object_keypoints  # noqa: E402
 from mv6d.model.heads import MV6DHeads  # noqa: E402
+from mv6d.model.pspnet import PSPNet  # noqa: E402
 from mv6d.pose import appearance  # noqa: E402
 
 
@@ -43,9 +44,12 @@ def test_old_ops_switch_the_heads_and_object_networks_back_and_restore_them():
             assert MV6DHeads.forward is bench_model._conv_heads_forward
             assert not channels_last.foldable(net.heads.centre[0])
             assert object_keypoints.colour_agreements is bench_model._two_pass_colour_agreements
+            assert not PSPNet.channels_last_training
             old = net(batch)
+    assert PSPNet.channels_last_training
     assert MV6DHeads.forward is not bench_model._conv_heads_forward
     assert object_keypoints.colour_agreements is appearance.colour_agreements
     assert channels_last.foldable(net.heads.centre[0])
     for name in ("seg_logits", "centre_offsets", "keypoint_offsets"):
         torch.testing.assert_close(getattr(old, name), getattr(new, name), rtol=1e-4, atol=1e-5)
+

@@ -179,3 +179,59 @@ def test_views_share_the_cnn() -> None:
                     )
                 )
                 torch.testing.assert_close(maps[b, v], alone[0], rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("in_channels", [4, 16])
+def test_projection_on_channels_last_matches_the_strided_convolution(in_channels: int, threads: int) -> None:
+    """The residual projection samples then convolves at stride 1 on channels-last memory (a
+    oneDNN AVX2 kernel corrupts the heap on the strided form below 8 input channels): the same
+    output and gradients as the plain strided convolution on the contiguous layout."""
+    from mv6d.model.resnet import Projection
+
+    saved = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        g = torch.Generator().manual_seed(in_channels)
+        proj = Projection(in_channels, 2 * in_channels, 2).train()
+        x = torch.randn(6, in_channels, 60, 80, generator=g)
+        grad_out = torch.randn(6, 2 * in_channels, 30, 40, generator=g)
+        results = []
+        for layout in (torch.contiguous_format, torch.channels_last):
+            xi = x.clone().contiguous(memory_format=layout).requires_grad_()
+            proj.zero_grad()
+            out = proj(xi)
+            (out * grad_out).sum().backward()
+            results.append((out.detach().contiguous(), xi.grad.contiguous(), proj[0].weight.grad.clone()))
+        for a, b in zip(*results):  # float32 sums of up to 7,200 products, in another order
+            torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-5 * float(a.abs().max()))
+    finally:
+        torch.set_num_threads(saved)
+
+
+def test_pspnet_trains_on_channels_last_memory_as_accurately_as_on_the_contiguous_layout() -> None:
+    """Training mode runs the CNN on channels-last memory; its output and gradients are as close
+    to a float64 run as the contiguous layout's are. Eval mode returns contiguous maps."""
+    torch.manual_seed(0)
+    net = PSPNet(18, (4, 8, 16, 32), False, (1, 2), 4, 16, (8, 8), 8, (0.0, 0.0)).train()
+    images = torch.rand(2, 3, 64, 96)
+
+    def run(channels_last: bool, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+        PSPNet.channels_last_training = channels_last
+        try:
+            net.to(dtype).zero_grad()
+            out = net(images.to(dtype))
+            assert out.is_contiguous(memory_format=torch.channels_last) == channels_last
+            out.square().sum().backward()
+            grads = torch.cat([p.grad.flatten() for p in net.parameters()])
+            return out.detach().double().contiguous(), grads.double()
+        finally:
+            PSPNet.channels_last_training = True
+
+    reference = run(False, torch.float64)
+    contiguous = run(False, torch.float32)
+    channels_last = run(True, torch.float32)
+    for ref, a, b in zip(reference, contiguous, channels_last):
+        err_contiguous, err_channels_last = (float((x - ref).norm()) for x in (a, b))
+        assert err_channels_last <= 4 * err_contiguous + 1e-6 * float(ref.norm())  # float32 rounding: 1.5-1.6x
+    assert net.float().eval()(images).is_contiguous()

@@ -71,6 +71,11 @@ class UpsampleStage(nn.Sequential):
 class PSPNet(nn.Module):
     """Per-pixel RGB features: ResNet, pyramid pooling, x2 upsampling stages, 1x1 projection."""
 
+    channels_last_training: bool = True
+    """Run training-mode passes on channels-last memory: oneDNN's convolution backward passes
+    are faster there on the CPU (the same results to float rounding). Eval keeps the contiguous
+    layout."""
+
     def __init__(
         self,
         resnet_depth: int = 34,
@@ -115,10 +120,13 @@ class PSPNet(nn.Module):
 
         Returns:
             ``(B, out_channels, H', W')`` features, ``H' ~ H / output_stride`` (exact when ``H``
-            and ``W`` are multiples of the backbone's output stride).
+            and ``W`` are multiples of the backbone's output stride); on channels-last memory
+            in training mode.
         """
         if images.ndim != 4 or images.shape[1] != 3:
             raise ValueError(f"images must be (B, 3, H, W), got {tuple(images.shape)}")
         x = (images - self.mean.to(images.dtype)) / self.std.to(images.dtype)
+        if self.training and self.channels_last_training:
+            x = x.contiguous(memory_format=torch.channels_last)
         x = self.pyramid_dropout(self.pyramid(self.backbone(x)))
         return self.final(self.up(x))

@@ -16,15 +16,37 @@ from collections.abc import Sequence
 from os import PathLike
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["BLOCKS_PER_STAGE", "BasicBlock", "ResNet", "load_torchvision_resnet34_weights"]
+__all__ = ["BLOCKS_PER_STAGE", "BasicBlock", "Projection", "ResNet", "load_torchvision_resnet34_weights"]
 
 BLOCKS_PER_STAGE: dict[int, tuple[int, int, int, int]] = {18: (2, 2, 2, 2), 34: (3, 4, 6, 3)}
 """BasicBlocks in each of the four stages, by depth."""
 
 TORCHVISION_WIDTHS = (64, 128, 256, 512)
 """Stage widths of torchvision's ResNet-18/34."""
+
+
+class Projection(nn.Sequential):
+    """The residual branch's 1x1 strided convolution + batch norm (``downsample.0``/``.1``).
+
+    On channels-last memory it samples every ``stride``-th pixel first and convolves at stride 1
+    (the same products): oneDNN's AVX2 kernel for the weight gradient of a strided 1x1
+    convolution on channels-last memory with fewer than 8 input channels writes past its
+    buffer (heap corruption, hangs or wrong gradients; oneDNN issue 6035,
+    https://github.com/uxlfoundation/oneDNN/issues/6035), and a stride-1 1x1 convolution does
+    not use that path."""
+
+    def __init__(self, in_channels: int, out_channels: int, stride: int) -> None:
+        super().__init__(nn.Conv2d(in_channels, out_channels, 1, stride, bias=False), nn.BatchNorm2d(out_channels))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        conv, bn = self[0], self[1]
+        sh, sw = conv.stride
+        if (sh, sw) != (1, 1) and x.is_contiguous(memory_format=torch.channels_last) and not x.is_contiguous():
+            return bn(F.conv2d(x[:, :, ::sh, ::sw], conv.weight))
+        return bn(conv(x))
 
 
 class BasicBlock(nn.Module):
@@ -44,9 +66,7 @@ class BasicBlock(nn.Module):
         self.bn2 = nn.BatchNorm2d(out_channels)
         self.downsample: nn.Module | None = None
         if stride != 1 or in_channels != out_channels:
-            self.downsample = nn.Sequential(
-                nn.Conv2d(in_channels, out_channels, 1, stride, bias=False), nn.BatchNorm2d(out_channels)
-            )
+            self.downsample = Projection(in_channels, out_channels, stride)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         identity = x if self.downsample is None else self.downsample(x)
@@ -95,7 +115,8 @@ class ResNet(nn.Module):
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """
         Args:
-            images: ``(B, 3, H, W)`` normalised images.
+            images: ``(B, 3, H, W)`` normalised images; on channels-last memory the whole
+                backbone runs on it.
 
         Returns:
             ``(B, widths[3], ceil(H / s), ceil(W / s))`` features, ``s = output_stride``
@@ -105,8 +126,10 @@ class ResNet(nn.Module):
             raise ValueError(f"images must be (B, 3, H, W), got {tuple(images.shape)}")
         x = self.relu(self.bn1(self.conv1(images)))
         # Max pooling is several times faster on channels-last memory on the CPU (same values);
-        # the rest of the network stays on the contiguous layout.
-        x = self.maxpool(x.contiguous(memory_format=torch.channels_last)).contiguous()
+        # the stages then run on the layout of the input.
+        x = self.maxpool(x.contiguous(memory_format=torch.channels_last))
+        if not images.is_contiguous(memory_format=torch.channels_last):
+            x = x.contiguous()
         return self.layer4(self.layer3(self.layer2(self.layer1(x))))
 
 
