@@ -339,7 +339,7 @@ def test_simulated_source_validates(scene, models):
         SimulatedLiveSource(scene, models).camera_poses(-1)
 
 
-def test_the_launchers_live_cameras_render_with_the_datasets_textures(dataset, models):
+def test_the_launchers_live_cameras_render_with_the_datasets_textures(dataset, models, monkeypatch):
     """``launch.py --live`` re-renders a scene of a real-texture dataset with those textures,
     not with the project's procedural models (``models``): frame 0 looks like the stored images
     (within the antialiasing, which the live source leaves off)."""
@@ -354,6 +354,19 @@ def test_the_launchers_live_cameras_render_with_the_datasets_textures(dataset, m
         assert np.abs(f0.rgb.astype(int) - scene.rgb.astype(int)).mean() < 3.0
     finally:
         live.close()
+    # the launcher hands over the first dataset's models it loaded for scoring: not read again
+    looks = gen.dataset_looks(dataset)
+
+    def no_reload(*args, **kwargs):
+        raise AssertionError("the dataset's models were loaded again")
+
+    with monkeypatch.context() as patched:
+        patched.setattr("mv6d.data.models.load_object_models", no_reload)
+        reused = _live_source_maker(sources, models, looks)(scene, "fixcam")
+    try:
+        assert {id(m) for m in reused._models} <= {id(m) for m in looks}
+    finally:
+        reused.close()
     wrong = SimulatedLiveSource(scene, models, environment=dataset_environment("fixcam", SCENE_ID))
     try:  # the procedural colours differ: what the check above tells apart
         assert np.abs(wrong.load(0).rgb.astype(int) - scene.rgb.astype(int)).mean() > 5.0

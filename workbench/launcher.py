@@ -346,14 +346,20 @@ def _serve(options: LaunchOptions, make_workbench, noise) -> int:
     return 0
 
 
-def _live_source_maker(sources: dict[str, SceneSource], models):
+def _live_source_maker(sources: dict[str, SceneSource], models, first_looks=None):
     """``(scene, dataset name) -> SimulatedLiveSource`` lit like the scene's dataset and its
-    objects rendered with the models (textures) the dataset was rendered with."""
+    objects rendered with the models (textures) the dataset was rendered with;
+    ``first_looks`` are those of the first dataset where already loaded."""
     from mv6d.data.generate import dataset_models_dir
     from mv6d.data.models import load_object_models
     from workbench.sources import SimulatedLiveSource, dataset_environment
 
     loaded: dict[Path, list] = {}
+    first = next(iter(sources.values()), None)
+    if first_looks is not None and first is not None and first.root is not None:
+        folder = dataset_models_dir(first.root)
+        if folder is not None:
+            loaded[folder] = first_looks
 
     def make(scene, dataset: str):
         source = sources.get(dataset)
@@ -367,8 +373,11 @@ def _live_source_maker(sources: dict[str, SceneSource], models):
     return make
 
 
-def _serve_dataset(options: LaunchOptions, scene_id: int, sources: dict[str, SceneSource], pipeline, models, views, noise) -> int:
-    """Serve the scenes of ``sources`` (first = the one started on), optionally with live cameras."""
+def _serve_dataset(
+    options: LaunchOptions, scene_id: int, sources: dict[str, SceneSource], pipeline, models, views, noise, looks=None
+) -> int:
+    """Serve the scenes of ``sources`` (first = the one started on), optionally with live cameras
+    (``looks``: the models the first dataset was rendered with, where loaded)."""
     from workbench.app import Workbench
     from workbench.panels import default_panels
 
@@ -378,7 +387,7 @@ def _serve_dataset(options: LaunchOptions, scene_id: int, sources: dict[str, Sce
         if options.live:
             from workbench.live import LiveFeed
 
-            LiveFeed(wb, _live_source_maker(sources, models), period_s=options.live_period)
+            LiveFeed(wb, _live_source_maker(sources, models, looks), period_s=options.live_period)
         return wb
 
     return _serve(options, make, noise)
@@ -530,7 +539,8 @@ def _run(options: LaunchOptions) -> int:
     first = next(iter(sources.values()))
     models = _models_for(options.checkpoint, first if options.data is not None else None)
     # The colours the scenes show: those of the models they were rendered with.
-    info = model_info(models, looks=dataset_looks(first.root) if first.root is not None else None)
+    looks = dataset_looks(first.root) if first.root is not None else None
+    info = model_info(models, looks=looks)
     _check_objects(scene, next(iter(sources.values())), set(info.keypoints) & set(_cfg.classes))
     pipeline = ScenePipeline(model, info, camera_poses=options.camera_poses)
     chosen = views or tuple(range(scene.num_views))
@@ -548,7 +558,7 @@ def _run(options: LaunchOptions) -> int:
                 out = export_grid_for_scene(options.export_grid, model, scene, chosen, info, models, pipeline.settings(noise))
             print(f"wrote {out}")
         return 0
-    return _serve_dataset(options, scene_id, sources, pipeline, models, views, noise)
+    return _serve_dataset(options, scene_id, sources, pipeline, models, views, noise, looks)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
