@@ -14,9 +14,10 @@
 # Steps 2 and 3 read only ground truth, never the point-wise weights, so they may run on another
 # machine at the same time. With bf16 (below) the schedule takes about 1 h 50 min-1 h 56 min
 # (2 h 27 min in float32 on the same machine; 2 h 10 min with bf16 on a slower one; measured
-# 2026-12-20 with the CPU ops of then). With today's CPU ops on an AVX2 machine without bf16
+# 2026-12-20 with the CPU ops of then). With the current CPU ops on an AVX2 machine without bf16
 # (float32): about 2 h 2 min, each stage's rate measured on 2026-12-24 and multiplied out
-# (docs/benchmarks.md, "Training"; the point-wise stage 60 min, 80 with the earlier ops).
+# (docs/benchmarks.md, "Training"; the point-wise stage 60 min, 80 with the earlier ops), before
+# the CNN trained on channels-last memory, which takes a further 1.09x off a 1-thread step.
 #
 # Measured result, FixCam, 3 views, ADD-S / ADD(-S) AUC, default inference settings
 # (3 object-network passes, 6 refiner steps), with

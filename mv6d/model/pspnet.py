@@ -72,9 +72,10 @@ class PSPNet(nn.Module):
     """Per-pixel RGB features: ResNet, pyramid pooling, x2 upsampling stages, 1x1 projection."""
 
     channels_last_training: bool = True
-    """Run training-mode passes on channels-last memory: oneDNN's convolution backward passes
-    are faster there on the CPU (the same results to float rounding). Eval keeps the contiguous
-    layout."""
+    """Run training-mode passes on channels-last memory: oneDNN's convolutions are faster there
+    on the CPU (the same results to float rounding; the cpu preset's training step 1.09x at 1
+    thread, 1.12x at 2). Eval keeps the contiguous layout, that of the published results;
+    channels-last would take a 3-view scene's CNN from 36 to 31 ms on 2 threads."""
 
     def __init__(
         self,
