@@ -34,8 +34,8 @@ class Projection(nn.Sequential):
     On channels-last memory it samples every ``stride``-th pixel first and convolves at stride 1
     (the same products): oneDNN's AVX2 kernel for the weight gradient of a strided 1x1
     convolution on channels-last memory with fewer than 8 input channels writes past its
-    buffer (heap corruption, hangs or wrong gradients; oneDNN issue 6035,
-    https://github.com/uxlfoundation/oneDNN/issues/6035), and a stride-1 1x1 convolution does
+    buffer (heap corruption, hangs or wrong gradients; reported upstream as
+    uxlfoundation/oneDNN#6035 on GitHub), and a stride-1 1x1 convolution does
     not use that path."""
 
     def __init__(self, in_channels: int, out_channels: int, stride: int) -> None:
